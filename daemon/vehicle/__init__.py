@@ -1,0 +1,1 @@
+"""The boundary to MAVSDK: nothing outside this package imports mavsdk."""
