@@ -1,0 +1,455 @@
+"""The one place that talks to MAVSDK (mavsdk 4.1, the native ctypes binding).
+
+Design, from the measured facts in ../shared/notes/mavsdk-4.1.md:
+
+- We use the binding's synchronous plugins with their callbacks directly instead of its asyncio
+  wrappers: those feed every sample through an unbounded asyncio.Queue (a stall leaves a
+  backlog of stale samples) and run every call, setpoints included, on the default thread pool
+  that timed-out commands also occupy. Here every topic callback overwrites a ``Latest`` slot
+  (newest value + arrival time) and nothing queues.
+- Setpoints: ``Offboard.set_attitude`` only queues a message in C (about 2 us, GIL released),
+  so ``send_attitude`` calls it straight from the event-loop thread: no pool, nothing a command
+  can delay. ``bench/setpoint_latency.py`` measures it.
+- Commands (hold, land, arm, offboard start/stop, mode) use the binding's ``*_async`` calls
+  whose result arrives on MAVSDK's callback thread; each has its own timeout and they run one
+  at a time (an asyncio lock). Failsafe commands do not wait for that lock. Parameter reads are
+  blocking in the binding and go to a dedicated single thread, never the default pool.
+- Connection: wait for an autopilot with backoff; MAVSDK declares a disconnect 3 s after the
+  last HEARTBEAT. We also time the heartbeat ourselves (``link_age_s``). Requested rates are
+  lost on reconnect, so they are requested again on every connect.
+- ``action.arm()`` can abort the process in MISSION/RTL: ``arm`` refuses in those modes.
+  ``arm_force()`` is a forced disarm (kill): never called.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import structlog
+
+from mavsdk.component_type import ComponentType
+from mavsdk.mavsdk import Configuration, Mavsdk
+from mavsdk.plugins.action import Action, ActionResult
+from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+from mavsdk.plugins.offboard import Attitude, Offboard, OffboardError, OffboardResult
+from mavsdk.plugins.param import Param, ParamError
+from mavsdk.plugins.telemetry import Telemetry
+
+from daemon.vehicle import telemetry as tm
+
+log = structlog.get_logger("offboardd.vehicle")
+
+# PX4 custom_mode -> the flight-mode names MAVSDK uses (telemetry.FlightMode member names).
+_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
+_AUTO = {1: "READY", 2: "TAKEOFF", 3: "HOLD", 4: "MISSION", 5: "RETURN_TO_LAUNCH", 6: "LAND", 8: "FOLLOW_ME"}
+NO_ARM_MODES = frozenset({"MISSION", "RETURN_TO_LAUNCH", "LAND"})
+# For DO_SET_MODE: name -> (main, sub)
+MODE_IDS = {**{v: (k, 0) for k, v in _MAIN.items()}, **{v: (4, k) for k, v in _AUTO.items()}}
+
+STARTUP_PARAMS = (
+    "COM_OBL_RC_ACT", "COM_OF_LOSS_T", "COM_RC_OVERRIDE", "MPC_THR_HOVER", "MPC_XY_VEL_MAX",
+    "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TILTMAX_AIR", "MPC_THR_MIN", "MPC_THR_MAX",
+    "RC_MAP_ROLL", "RC_MAP_PITCH", "RC_MAP_YAW", "RC_MAP_THROTTLE", "RC_MAP_FLTMODE",
+)
+
+
+def flight_mode_name(custom_mode: int, base_mode: int) -> str:
+    if not base_mode & 1:  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        return "UNKNOWN"
+    main = (custom_mode >> 16) & 0xFF
+    sub = (custom_mode >> 24) & 0xFF
+    if main == 4:
+        return _AUTO.get(sub, "UNKNOWN")
+    return _MAIN.get(main, "UNKNOWN")
+
+
+class CommandError(Exception):
+    """A vehicle command failed: ``result`` is the MAVSDK result name (or TIMEOUT/REFUSED)."""
+
+    def __init__(self, what: str, result: str) -> None:
+        super().__init__(f"{what}: {result}")
+        self.what = what
+        self.result = result
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    url: str = "udpin://0.0.0.0:14540"
+    rate_hz: float = 50.0
+    system_timeout_s: float = 3.0
+    retry_backoff_max_s: float = 10.0
+    command_timeout_s: float = 3.0
+
+
+class Vehicle:
+    """The vehicle as the service sees it. Construct, then ``await start()``, then ``await close()``."""
+
+    def __init__(self, cfg: LinkConfig) -> None:
+        self.cfg = cfg
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._sdk: Mavsdk | None = None
+        self._system: Any = None
+        self._tel: Telemetry | None = None
+        self._off: Offboard | None = None
+        self._act: Action | None = None
+        self._par: Param | None = None
+        self._md: MavlinkDirect | None = None
+        self._param_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="offboardd-param")
+        self._cmd_lock = asyncio.Lock()
+        self._send_lock = threading.Lock()  # set_attitude vs the watchdog's emergency stop
+        self._task: asyncio.Task | None = None
+        self.connected = False
+        self.connect_count = 0
+        self.connected_event = asyncio.Event()
+        self.streaming = False  # MAVSDK holds a setpoint of ours and re-sends it at 20 Hz
+        self.stream_since_mono = math.inf
+        self.setpoints_sent = 0
+        self.setpoint_errors = 0
+        self.params: dict[str, float] = {}
+        self.on_connection_change: Callable[[bool], None] | None = None
+        # newest samples
+        self.odom: tm.Latest[tm.Odometry] = tm.Latest()
+        self.lpn: tm.Latest[tm.Odometry] = tm.Latest()
+        self.att: tm.Latest[tuple[Any, ...]] = tm.Latest()  # (q array, vehicle t_s)
+        self.heartbeat: tm.Latest[tuple[bool, str]] = tm.Latest()  # (armed, flight mode)
+        self.health: tm.Latest[Any] = tm.Latest()
+        self.battery: tm.Latest[float] = tm.Latest()
+        self.landed: tm.Latest[str] = tm.Latest()
+        self.rc: tm.Latest[dict[str, Any]] = tm.Latest()
+        self._rc_lost_since = math.inf
+
+    # ---- lifecycle ----
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self.connected_event = asyncio.Event()
+        self._cmd_lock = asyncio.Lock()
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self._sdk = Mavsdk(cfg)
+        url = self.cfg.url
+        res = await self._loop.run_in_executor(self._param_pool, self._sdk.add_any_connection, url)
+        if getattr(res, "name", str(res)) != "SUCCESS":
+            raise CommandError(f"connect {url}", getattr(res, "name", str(res)))
+        log.info("vehicle_listening", url=url)
+        self._task = asyncio.create_task(self._find_autopilot(), name="vehicle-connect")
+
+    async def close(self) -> None:
+        if self._task:
+            self._task.cancel()
+            try:
+                await self._task
+            except (asyncio.CancelledError, Exception):
+                pass
+        sdk, self._sdk = self._sdk, None
+        if sdk is not None:
+            await asyncio.get_running_loop().run_in_executor(self._param_pool, sdk.destroy)
+        self._param_pool.shutdown(wait=False, cancel_futures=True)
+
+    async def _find_autopilot(self) -> None:
+        assert self._sdk and self._loop
+        backoff = 0.5
+        while self._system is None:
+            fut: asyncio.Future = self._loop.create_future()
+            loop = self._loop
+
+            def on_result(system: Any, fut: asyncio.Future = fut) -> None:
+                loop.call_soon_threadsafe(_set_if_pending, fut, system)
+
+            handle = self._sdk.first_autopilot_async(self.cfg.system_timeout_s, on_result)
+            try:
+                system = await fut
+            finally:
+                if self._sdk is not None:
+                    self._sdk.cancel_first_autopilot(handle)
+            if system is None:
+                log.warning("no_autopilot", url=self.cfg.url, waited_s=self.cfg.system_timeout_s, retry_in_s=backoff)
+                await asyncio.sleep(backoff)
+                backoff = min(backoff * 2, self.cfg.retry_backoff_max_s)
+                continue
+            self._attach(system)
+
+    def _attach(self, system: Any) -> None:
+        self._system = system
+        self._tel = Telemetry(system)
+        self._off = Offboard(system)
+        self._act = Action(system)
+        self._par = Param(system)
+        self._md = MavlinkDirect(system)
+        self._md.subscribe_message("HEARTBEAT", self._on_heartbeat)
+        self._md.subscribe_message("ODOMETRY", self._on_odometry)
+        self._md.subscribe_message("LOCAL_POSITION_NED", self._on_lpn)
+        self._md.subscribe_message("RC_CHANNELS", self._on_rc)
+        self._tel.subscribe_attitude_quaternion(self._on_att)
+        self._tel.subscribe_health(lambda h, _ud: self.health.put(h))
+        self._tel.subscribe_battery(lambda b, _ud: self.battery.put(float(b.remaining_percent)))
+        self._tel.subscribe_landed_state(lambda s, _ud: self.landed.put(s.name))
+        system.subscribe_is_connected(self._on_connected_cb)
+        if system.is_connected():
+            self._on_connected_cb(True, None)
+
+    # ---- callbacks (MAVSDK's callback thread: keep them short, no asyncio calls but threadsafe ones) ----
+    def _on_connected_cb(self, connected: bool, _ud: Any) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._on_connected, bool(connected))
+
+    def _on_connected(self, connected: bool) -> None:
+        if connected == self.connected:
+            return
+        self.connected = connected
+        if connected:
+            self.connect_count += 1
+            self.connected_event.set()
+            log.info("vehicle_connected", url=self.cfg.url, count=self.connect_count)
+            asyncio.ensure_future(self._request_rates())
+        else:
+            self.connected_event.clear()
+            log.warning("vehicle_disconnected", url=self.cfg.url, heartbeat_age_s=round(self.heartbeat.age(time.monotonic()), 2))
+        if self.on_connection_change:
+            self.on_connection_change(connected)
+
+    def _on_heartbeat(self, msg: MavlinkMessage, _ud: Any) -> None:
+        if msg.component_id != 1:
+            return
+        f = json.loads(msg.fields_json)
+        base = int(f.get("base_mode", 0))
+        self.heartbeat.put((bool(base & 128), flight_mode_name(int(f.get("custom_mode", 0)), base)))
+
+    def _on_odometry(self, msg: MavlinkMessage, _ud: Any) -> None:
+        self.odom.put(tm.decode_odometry(json.loads(msg.fields_json)))
+
+    def _on_lpn(self, msg: MavlinkMessage, _ud: Any) -> None:
+        self.lpn.put(tm.decode_local_position_ned(json.loads(msg.fields_json)))
+
+    def _on_rc(self, msg: MavlinkMessage, _ud: Any) -> None:
+        self.rc.put(json.loads(msg.fields_json))
+
+    def _on_att(self, q: Any, _ud: Any) -> None:
+        import numpy as np
+
+        self.att.put((np.array([q.w, q.x, q.y, q.z]), q.timestamp_us * 1e-6))
+
+    # ---- rates ----
+    async def _request_rates(self) -> None:
+        """Ask for position and attitude at the control rate (again after every reconnect)."""
+        assert self._tel
+        rate = float(self.cfg.rate_hz)
+        for name, call in (("odometry", self._tel.set_rate_odometry_async), ("attitude_quaternion", self._tel.set_rate_attitude_quaternion_async)):
+            try:
+                await self._async_call(f"set_rate_{name}", lambda cb, call=call: call(rate, cb), ok_names=("SUCCESS",))
+                log.info("rate_set", topic=name, rate_hz=rate)
+            except CommandError as e:
+                log.warning("rate_not_set", topic=name, rate_hz=rate, result=e.result)
+
+    # ---- snapshot for the control task ----
+    def snapshot(self, now_mono: float | None = None, rc_available_timeout_s: float = 0.5) -> tm.Snapshot:
+        now = time.monotonic() if now_mono is None else now_mono
+        odom, t_odom = self.odom.get()
+        if odom is None or now - t_odom > 0.5:
+            lpn, t_lpn = self.lpn.get()
+            if lpn is not None and t_lpn > t_odom:
+                odom, t_odom = lpn, t_lpn
+        att, t_att = self.att.get()
+        q = att[0] if att else None
+        if q is None and odom is not None and odom.q_ned_frd is not None:
+            q, t_att = odom.q_ned_frd, t_odom
+        hb, t_hb = self.heartbeat.get()
+        health, _ = self.health.get()
+        batt, t_batt = self.battery.get()
+        landed, _ = self.landed.get()
+        rc, t_rc = self.rc.get()
+        rc_ok = rc is not None and now - t_rc < rc_available_timeout_s and int(rc.get("chancount", 0) or 0) > 0 and int(rc.get("rssi", 255) or 0) != 0
+        if rc_ok:
+            self._rc_lost_since = math.inf
+        elif self._rc_lost_since == math.inf and rc is not None:
+            self._rc_lost_since = min(now, t_rc + rc_available_timeout_s)
+        return tm.Snapshot(
+            now_mono=now,
+            connected=self.connected,
+            odom=odom,
+            odom_age_s=now - t_odom,
+            q_ned_frd=q,
+            att_t_s=att[1] if att else math.nan,
+            att_age_s=now - t_att,
+            armed=bool(hb[0]) if hb else False,
+            flight_mode=hb[1] if hb else "UNKNOWN",
+            landed_state=landed or "UNKNOWN",
+            healthy=bool(health.is_local_position_ok) if health is not None else True,
+            health_known=health is not None,
+            battery_pct=batt if batt is not None and now - t_batt < 10.0 else math.nan,
+            rc_available=rc_ok,
+            rc_lost_for_s=0.0 if rc_ok or self._rc_lost_since == math.inf else now - self._rc_lost_since,
+            rc_fields=rc if rc_ok else None,
+            link_age_s=now - t_hb,
+        )
+
+    # ---- setpoints ----
+    def send_attitude(self, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float) -> bool:
+        """Queue one attitude setpoint (called on the event-loop thread every tick; never blocks)."""
+        off = self._off
+        if off is None:
+            return False
+        with self._send_lock:
+            try:
+                off.set_attitude(Attitude(roll_deg, pitch_deg, yaw_deg, thrust))
+            except OffboardError:
+                self.setpoint_errors += 1
+                return False
+            if not self.streaming:
+                self.streaming = True
+                self.stream_since_mono = time.monotonic()
+            self.setpoints_sent += 1
+        return True
+
+    def emergency_stop_offboard(self) -> None:
+        """From any thread (the watchdog, while the event loop is blocked): stop the setpoint
+        stream and let MAVSDK switch the vehicle to Hold. Does not wait for the ack."""
+        off = self._off
+        if off is None:
+            return
+        got = self._send_lock.acquire(timeout=0.05)
+        try:
+            self.streaming = False
+            self.stream_since_mono = math.inf
+            off.stop_async(lambda result, _ud: log.warning("watchdog_offboard_stop", result=result.name))
+        finally:
+            if got:
+                self._send_lock.release()
+
+    # ---- commands ----
+    async def _async_call(self, what: str, start: Callable[[Callable], None], ok_names: tuple[str, ...] = ("SUCCESS",), timeout_s: float | None = None) -> str:
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future = loop.create_future()
+
+        def cb(result: Any, _ud: Any) -> None:
+            loop.call_soon_threadsafe(_set_if_pending, fut, result)
+
+        start(cb)
+        try:
+            result = await asyncio.wait_for(fut, timeout_s or self.cfg.command_timeout_s)
+        except asyncio.TimeoutError:
+            raise CommandError(what, "TIMEOUT") from None
+        name = getattr(result, "name", str(result))
+        if name not in ok_names:
+            raise CommandError(what, name)
+        return name
+
+    async def _command(self, what: str, start: Callable[[Callable], None], urgent: bool) -> None:
+        if self._system is None:
+            raise CommandError(what, "NO_SYSTEM")
+        t0 = time.monotonic()
+        if urgent:
+            await self._async_call(what, start)
+        else:
+            async with self._cmd_lock:
+                await self._async_call(what, start)
+        log.info("command_done", command=what, took_s=round(time.monotonic() - t0, 3))
+
+    async def start_offboard(self) -> None:
+        assert self._off is not None
+        await self._command("offboard.start", lambda cb: self._off.start_async(cb), urgent=False)  # type: ignore[union-attr]
+
+    async def stop_offboard(self, urgent: bool = True) -> None:
+        """Stop the stream; MAVSDK then commands Hold (and waits for its ack)."""
+        off = self._off
+        if off is None:
+            raise CommandError("offboard.stop", "NO_SYSTEM")
+        with self._send_lock:
+            self.streaming = False
+            self.stream_since_mono = math.inf
+        await self._command("offboard.stop", lambda cb: off.stop_async(cb), urgent=urgent)
+
+    async def hold(self, urgent: bool = True) -> None:
+        await self._command("action.hold", lambda cb: self._act.hold_async(cb), urgent=urgent)  # type: ignore[union-attr]
+
+    async def land(self, urgent: bool = True) -> None:
+        await self._command("action.land", lambda cb: self._act.land_async(cb), urgent=urgent)  # type: ignore[union-attr]
+
+    async def arm(self) -> None:
+        hb, _ = self.heartbeat.get()
+        mode = hb[1] if hb else "UNKNOWN"
+        if mode in NO_ARM_MODES or mode == "UNKNOWN":
+            # action.arm() aborts the process in MISSION/RTL when MAVSDK's switch to Hold is refused
+            raise CommandError("action.arm", f"REFUSED_IN_{mode}")
+        await self._command("action.arm", lambda cb: self._act.arm_async(cb), urgent=False)  # type: ignore[union-attr]
+
+    async def set_mode(self, name: str) -> None:
+        """DO_SET_MODE to a PX4 mode by MAVSDK name (e.g. "POSCTL", "HOLD")."""
+        if name not in MODE_IDS or self._md is None:
+            raise CommandError("set_mode", f"UNKNOWN_MODE_{name}")
+        main, sub = MODE_IDS[name]
+        fields = {"target_system": 1, "target_component": 1, "command": 176, "confirmation": 0,
+                  "param1": 1.0, "param2": float(main), "param3": float(sub), "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+        msg = MavlinkMessage("COMMAND_LONG", 0, 0, 1, 1, json.dumps(fields))
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future = loop.create_future()
+
+        def cb(result: Any, ack: Any, _ud: Any) -> None:
+            loop.call_soon_threadsafe(_set_if_pending, fut, (result, ack))
+
+        async with self._cmd_lock:
+            self._md.send_command_async(msg, cb)
+            try:
+                result, ack = await asyncio.wait_for(fut, self.cfg.command_timeout_s)
+            except asyncio.TimeoutError:
+                raise CommandError("set_mode", "TIMEOUT") from None
+        if result.name != "SUCCESS":
+            raise CommandError("set_mode", result.name)
+        mav_result = json.loads(ack.fields_json).get("result", -1) if ack.fields_json else -1
+        if mav_result != 0:
+            raise CommandError("set_mode", f"MAV_RESULT_{mav_result}")
+
+    # ---- params ----
+    def _get_param_blocking(self, name: str) -> float | None:
+        par = self._par
+        if par is None:
+            return None
+        try:
+            return float(par.get_param_float(name))
+        except ParamError as e:
+            if e.result.name not in ("WRONG_TYPE", "TYPE_MISMATCH"):
+                return None
+        try:
+            return float(par.get_param_int(name))
+        except ParamError:
+            return None
+
+    async def read_params(self, names: tuple[str, ...] = STARTUP_PARAMS) -> dict[str, float]:
+        """Read parameters one by one on the dedicated param thread (missing ones are left out)."""
+        loop = asyncio.get_running_loop()
+        out: dict[str, float] = {}
+        for n in names:
+            v = await loop.run_in_executor(self._param_pool, self._get_param_blocking, n)
+            if v is not None:
+                out[n] = v
+        self.params.update(out)
+        return out
+
+
+def _set_if_pending(fut: asyncio.Future, value: Any) -> None:
+    if not fut.done():
+        fut.set_result(value)
+
+
+def check_vehicle_params(params: dict[str, float], profile_hover_thrust: float) -> list[tuple[str, dict[str, Any]]]:
+    """Warnings (event, fields) about vehicle settings that matter to us."""
+    out: list[tuple[str, dict[str, Any]]] = []
+    act = params.get("COM_OBL_RC_ACT")
+    if act is not None and int(act) != 5:
+        names = {0: "Position", 1: "Altitude", 2: "Manual", 3: "Return", 4: "Land", 5: "Hold", 6: "Terminate", 7: "Disarm"}
+        out.append(("px4_offboard_loss_action_not_hold", {"COM_OBL_RC_ACT": int(act), "action": names.get(int(act), "?"),
+                    "hint": "set COM_OBL_RC_ACT=5 so that PX4 holds position when our setpoints stop (with 0 and no RC it descends without holding position)"}))
+    hover = params.get("MPC_THR_HOVER")
+    if hover is not None and abs(hover - profile_hover_thrust) > 0.08:
+        out.append(("profile_hover_thrust_far_from_vehicle", {"MPC_THR_HOVER": round(hover, 3), "profile": round(profile_hover_thrust, 3)}))
+    loss_t = params.get("COM_OF_LOSS_T")
+    if loss_t is not None and loss_t > 2.0:
+        out.append(("px4_offboard_loss_timeout_long", {"COM_OF_LOSS_T": loss_t}))
+    if params.get("COM_RC_OVERRIDE") is not None and int(params["COM_RC_OVERRIDE"]) & 2:
+        out.append(("px4_rc_override_in_offboard", {"COM_RC_OVERRIDE": int(params["COM_RC_OVERRIDE"]), "note": "stick motion takes the vehicle out of OFFBOARD"}))
+    return out

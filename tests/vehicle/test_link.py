@@ -1,0 +1,154 @@
+"""The MAVSDK boundary against a scripted MAVLink peer (real mavsdk, UDP loopback)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+import pytest
+
+from daemon.vehicle.link import CommandError, LinkConfig, Vehicle, flight_mode_name
+from tests.vehicle.fakepx4 import HOLD, MISSION, OFFBOARD, POSCTL, FakePx4, free_udp_port
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_flight_mode_names():
+    assert flight_mode_name(HOLD, 1) == "HOLD"
+    assert flight_mode_name(OFFBOARD, 1 | 128) == "OFFBOARD"
+    assert flight_mode_name(POSCTL, 1) == "POSCTL"
+    assert flight_mode_name(MISSION, 1) == "MISSION"
+    assert flight_mode_name(HOLD, 0) == "UNKNOWN"
+
+
+async def _until(pred, timeout_s: float = 10.0, step_s: float = 0.02) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        await asyncio.sleep(step_s)
+    return pred()
+
+
+def _interval_requests(px4: FakePx4, msg_id: int) -> list[float]:
+    return [p[1] for p in px4.commands_named(511) if int(p[0]) == msg_id]
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+def test_connect_telemetry_rates_and_reconnect():
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, armed=True, custom_mode=OFFBOARD) as px4:
+            v = Vehicle(LinkConfig(url=f"udpin://127.0.0.1:{port}", rate_hz=50.0, system_timeout_s=2.0, command_timeout_s=1.0))
+            await v.start()
+            try:
+                assert await _until(lambda: v.connected)
+                assert await _until(lambda: v.snapshot().odom is not None and v.snapshot().flight_mode == "OFFBOARD")
+                s = v.snapshot()
+                assert s.armed and np.allclose(s.odom.pos_ned, (1.0, 2.0, -3.0))
+                assert s.odom_age_s < 0.5 and s.link_age_s < 1.5
+                # rates at the control rate: ODOMETRY (331) and ATTITUDE_QUATERNION (31), 20000 us
+                assert await _until(lambda: _interval_requests(px4, 331) and _interval_requests(px4, 31))
+                assert _interval_requests(px4, 331)[-1] == pytest.approx(20000)
+                n_before = len(_interval_requests(px4, 331))
+                # link loss: MAVSDK declares it 3 s after the last heartbeat
+                px4.silent = True
+                assert await _until(lambda: not v.connected, timeout_s=8.0)
+                assert v.snapshot().link_age_s > 2.5 and v.snapshot().odom_age_s > 2.5
+                px4.silent = False
+                assert await _until(lambda: v.connected, timeout_s=8.0)
+                # the rates are requested again after the reconnect
+                assert await _until(lambda: len(_interval_requests(px4, 331)) > n_before, timeout_s=5.0)
+                assert v.connect_count == 2
+            finally:
+                await v.close()
+
+    run(main())
+
+
+def test_newest_sample_only_after_a_stall():
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, odom_hz=100.0) as px4:
+            v = Vehicle(LinkConfig(url=f"udpin://127.0.0.1:{port}", system_timeout_s=2.0))
+            await v.start()
+            try:
+                assert await _until(lambda: v.snapshot().odom is not None)
+                px4.pos = (5.0, 0.0, -1.0)
+                time.sleep(0.5)  # block the event loop: samples keep arriving meanwhile
+                s = v.snapshot()
+                assert np.allclose(s.odom.pos_ned, (5.0, 0.0, -1.0)) and s.odom_age_s < 0.1
+            finally:
+                await v.close()
+
+    run(main())
+
+
+def test_commands_ack_refuse_timeout_and_no_arm_in_mission():
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, custom_mode=POSCTL) as px4:
+            v = Vehicle(LinkConfig(url=f"udpin://127.0.0.1:{port}", system_timeout_s=2.0, command_timeout_s=1.0))
+            await v.start()
+            try:
+                assert await _until(lambda: v.connected and v.snapshot().flight_mode == "POSCTL")
+                await v.hold()
+                assert await _until(lambda: v.snapshot().flight_mode == "HOLD", timeout_s=3.0)
+                await v.set_mode("POSCTL")
+                assert await _until(lambda: v.snapshot().flight_mode == "POSCTL", timeout_s=3.0)
+                px4.refuse.add(176)
+                with pytest.raises(CommandError) as ei:
+                    await v.hold()
+                assert ei.value.result in ("COMMAND_DENIED", "TIMEOUT")
+                px4.refuse.clear()
+                px4.ignore.add(21)  # NAV_LAND unanswered -> our own timeout
+                with pytest.raises(CommandError) as ei:
+                    await v.land()
+                assert ei.value.result == "TIMEOUT"
+                px4.custom_mode = MISSION
+                assert await _until(lambda: v.snapshot().flight_mode == "MISSION", timeout_s=3.0)
+                n = len(px4.commands_named(400))
+                with pytest.raises(CommandError) as ei:
+                    await v.arm()
+                assert "MISSION" in ei.value.result
+                await asyncio.sleep(0.3)
+                assert len(px4.commands_named(400)) == n, "no ARM command may go out in MISSION"
+            finally:
+                await v.close()
+
+    run(main())
+
+
+def test_setpoints_go_out_while_a_command_hangs():
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, custom_mode=POSCTL, armed=True) as px4:
+            v = Vehicle(LinkConfig(url=f"udpin://127.0.0.1:{port}", system_timeout_s=2.0, command_timeout_s=4.0))
+            await v.start()
+            try:
+                assert await _until(lambda: v.connected)
+                px4.ignore.update({176, 21})
+                # a hanging command in the queue and an urgent one beside it
+                hangs = [asyncio.create_task(v.land(urgent=False)), asyncio.create_task(v.hold(urgent=True))]
+                for i in range(50):
+                    assert v.send_attitude(0.0, 0.0, 0.0, 0.4 + i * 0.001)
+                    await asyncio.sleep(0.02)
+                assert not any(h.done() for h in hangs), "the commands should still be pending"
+                for h in hangs:
+                    with pytest.raises(CommandError):
+                        await h
+                # the vehicle received our setpoints while the commands were pending
+                got = [thr for _, thr in px4.attitude_targets]
+                assert any(abs(g - 0.449) < 1e-4 for g in got)
+            finally:
+                await v.close()
+
+    run(main())
