@@ -1,0 +1,166 @@
+"""Today's PX4 PositionControl: P position loop -> velocity PID -> acceleration -> thrust.
+
+The pure core of the seed's "normal flight modes" branch. NaN carries intent: a NaN setpoint
+axis is not controlled at that level. Validity is checked once at the door (``input_valid``).
+The only state is the velocity integrator (in m/s^2) and the hover thrust it is scaled with.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .control_math import (
+    G,
+    Vec3,
+    acc_to_thrust,
+    add_if_not_nan,
+    clamp,
+    constrain_xy,
+    thrust_priority,
+)
+
+_isf = math.isfinite
+
+
+@dataclass(frozen=True)
+class VelocityResult:
+    acc_sp: Vec3  # acceleration setpoint flown (feed-forward + PID), m/s^2
+    thr_sp: Vec3  # normalised thrust vector after tilt, min/max and vertical priority
+    term_p: Vec3
+    term_i: Vec3
+    term_d: Vec3
+    saturated_xy: bool
+    saturated_z: bool
+
+
+def input_valid(pos_sp: Vec3, vel_sp: Vec3, acc_sp: Vec3, pos: Vec3, vel: Vec3, vel_dot: Vec3) -> bool:
+    """PX4 _inputValid: every axis has some setpoint, x/y come in pairs, controlled states finite."""
+    for i in range(3):
+        if not (_isf(pos_sp[i]) or _isf(vel_sp[i]) or _isf(acc_sp[i])):
+            return False
+    if _isf(pos_sp[0]) != _isf(pos_sp[1]) or _isf(vel_sp[0]) != _isf(vel_sp[1]) or _isf(acc_sp[0]) != _isf(acc_sp[1]):
+        return False
+    for i in range(3):
+        if _isf(pos_sp[i]) and not _isf(pos[i]):
+            return False
+        if _isf(vel_sp[i]) and not (_isf(vel[i]) and _isf(vel_dot[i])):
+            return False
+    return True
+
+
+def position_control(
+    pos_sp: Vec3, pos: Vec3, vel_ff: Vec3, kp_xy: float, kp_z: float, lim_xy: float, lim_up: float, lim_dn: float
+) -> Vec3:
+    """P loop: vel_sp = vel_ff + Kp (pos_sp - pos), then the velocity limits.
+
+    The seed: ``_vel_sp(0) = (_pos_sp(0) - _pos(0)) * _params.pos_p(0)`` (and (1), (2)), then
+    "limit the horizontal and vertical velocity". Today's refinement kept here: the horizontal
+    limit keeps the P part before the feed-forward (``constrain_xy``), so a fast feed-forward
+    cannot drown the correction back to the path. Vertical: [-lim_up, lim_dn] (NED, down +).
+    """
+    p = (
+        (pos_sp[0] - pos[0]) * kp_xy,
+        (pos_sp[1] - pos[1]) * kp_xy,
+        (pos_sp[2] - pos[2]) * kp_z,
+    )
+    vel_sp = add_if_not_nan(vel_ff, p)
+    p0 = (p[0] if _isf(p[0]) else 0.0, p[1] if _isf(p[1]) else 0.0)
+    vx, vy = vel_sp[0], vel_sp[1]
+    if _isf(vx) and _isf(vy):
+        vx, vy = constrain_xy(p0, (vx - p0[0], vy - p0[1]), lim_xy)
+    vz = vel_sp[2]
+    if _isf(vz):
+        vz = clamp(vz, -lim_up, lim_dn)
+    return (vx, vy, vz)
+
+
+class PositionControl:
+    """Velocity PID with acceleration output; holds the integrator ``vel_int`` (m/s^2)."""
+
+    def __init__(self, hover_thrust: float) -> None:
+        self.vel_int = [0.0, 0.0, 0.0]
+        self.hover_thrust = hover_thrust
+
+    def reset_integral(self) -> None:
+        self.vel_int = [0.0, 0.0, 0.0]
+
+    def update_hover_thrust(self, hover_new: float, acc_sp_z: float) -> None:
+        """Change the hover thrust without a thrust bump: absorb the change in ``vel_int_z``.
+
+        T = a*h/g - h must stay equal: a' = (a - g) h/h' + g; the integrator takes a' - a.
+        """
+        if hover_new > 1e-6 and hover_new != self.hover_thrust:
+            if _isf(acc_sp_z):
+                self.vel_int[2] += (acc_sp_z - G) * self.hover_thrust / hover_new + G - acc_sp_z
+            self.hover_thrust = hover_new
+
+    def velocity_control(
+        self,
+        vel_sp: Vec3,
+        vel: Vec3,
+        vel_dot: Vec3,
+        acc_ff: Vec3,
+        dt: float,
+        gains_p: Vec3,
+        gains_i: Vec3,
+        gains_d: Vec3,
+        tilt_max: float,
+        thr_min: float,
+        thr_max: float,
+        thr_xy_marg: float,
+        integrate: bool = True,
+    ) -> VelocityResult:
+        """acc = Kp e + vel_int - Kd vel_dot (+ feed-forward), mapped to thrust, then anti-windup.
+
+        The derivative acts on the measured velocity (``vel_dot``, filtered by the caller), so a
+        setpoint step gives no derivative kick -- the seed's ``vel_err_d``.
+        """
+        vi = self.vel_int
+        h = self.hover_thrust
+        e = [vel_sp[i] - vel[i] for i in range(3)]  # NaN where not controlled
+        tp = (e[0] * gains_p[0], e[1] * gains_p[1], e[2] * gains_p[2])
+        td = (-vel_dot[0] * gains_d[0], -vel_dot[1] * gains_d[1], -vel_dot[2] * gains_d[2])
+        pid = (tp[0] + vi[0] + td[0], tp[1] + vi[1] + td[1], tp[2] + vi[2] + td[2])
+        acc = add_if_not_nan(acc_ff, pid)
+        thr_min_eff = max(thr_min, 1e-3)  # always enough thrust length to infer an attitude
+        thr = acc_to_thrust(acc, h, tilt_max, thr_min_eff)
+
+        # Vertical anti-windup: conditional integration, never into a saturated side.
+        sat_z = False
+        if (thr[2] >= -thr_min_eff and e[2] >= 0.0) or (thr[2] <= -thr_max and e[2] <= 0.0):
+            e[2] = 0.0
+            sat_z = True
+
+        thr = thrust_priority(thr, thr_max, thr_xy_marg)
+        if thr[2] <= -thr_max + 1e-9 or thr[2] >= -thr_min_eff - 1e-9:
+            sat_z = True
+
+        # Horizontal tracking anti-windup (Rundqwist): only while the output is saturated, feed
+        # the difference between wanted and produced acceleration back into the integrator.
+        k = G / h
+        prod_x, prod_y = thr[0] * k, thr[1] * k
+        ax, ay = acc[0], acc[1]
+        n_sp = ax * ax + ay * ay
+        n_prod = prod_x * prod_x + prod_y * prod_y
+        sat_xy = n_sp > n_prod * (1.0 + 1e-6) + 1e-9
+        lim_x, lim_y = (prod_x, prod_y) if n_sp > n_prod else (ax, ay)
+        arw = 2.0 / max(gains_p[0], 1e-2)
+        e[0] -= arw * (ax - lim_x)
+        e[1] -= arw * (ay - lim_y)
+
+        if integrate:
+            for i in range(3):
+                if _isf(e[i]):
+                    vi[i] += e[i] * gains_i[i] * dt
+            vi[2] = clamp(vi[2], -G, G)
+
+        return VelocityResult(
+            acc_sp=acc,
+            thr_sp=thr,
+            term_p=tuple(x if _isf(x) else 0.0 for x in tp),  # type: ignore[arg-type]
+            term_i=(vi[0], vi[1], vi[2]),
+            term_d=tuple(x if _isf(x) else 0.0 for x in td),  # type: ignore[arg-type]
+            saturated_xy=sat_xy,
+            saturated_z=sat_z,
+        )
