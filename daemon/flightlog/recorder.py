@@ -236,7 +236,7 @@ class FlightRecorder:
         except Exception as exc:
             self._log.error("flight_log_bad_event", kind=kind, error=str(exc))
             return
-        self._q.put(("data", self._file_id, msg))
+        self._put_extra(msg)
 
     def params_changed(self, t_mono_s: float, params: ControlParams) -> None:
         """The controller's gains changed (set_params); they apply from the next recorded tick."""
@@ -246,13 +246,21 @@ class FlightRecorder:
         parts = [ulog.parameter(name, float(v)) for name, v in to_px4(params).items()]
         parts.append(ulog.info(schema.PARAMS_INFO_KEY, schema.params_json(params, self._seq)))
         parts.append(ulog.logged_string("info", schema.us(t_mono_s), event_text("params_changed", {"seq": self._seq})))
-        self._q.put(("data", self._file_id, b"".join(parts)))
+        self._put_extra(b"".join(parts))
 
     def controller_reset(self, t_mono_s: float) -> None:
         """The controller was reset(); replay resets it before the next recorded tick."""
         if self._closed or not self._file_id or self._failed_id == self._file_id:
             return
-        self._q.put(("data", self._file_id, self._data(schema.CONTROL_RESET, (schema.us(t_mono_s), self._seq))))
+        self._put_extra(self._data(schema.CONTROL_RESET, (schema.us(t_mono_s), self._seq)))
+
+    def _put_extra(self, payload: bytes) -> None:
+        # events, gain changes, resets: a looser bound than ticks (they are rare and matter
+        # more), but still a bound, so a stalled disk cannot grow memory without limit
+        if self._q.qsize() >= 2 * self._queue_max:
+            self._dropped += 1
+            return
+        self._q.put(("data", self._file_id, payload))
 
     def status(self) -> RecorderStatus:
         return RecorderStatus(
@@ -354,6 +362,7 @@ class FlightRecorder:
         others: list[tuple[Path, int]] = []  # older log files (oldest first) and their sizes
         last_sync = time.monotonic()
         next_size_check = 0
+        check_every = max(4096, min(256 * 1024, self.max_total_bytes // 16))
 
         def fail(what: str, exc: BaseException) -> None:
             nonlocal fh
@@ -390,7 +399,7 @@ class FlightRecorder:
                         fh.write(item[2])
                         written += len(item[2])
                         if written >= next_size_check:
-                            next_size_check = written + 256 * 1024
+                            next_size_check = written + check_every
                             others = self._enforce_total(others, written, path)
                             if written > self.max_total_bytes:
                                 self._log.warning("flight_log_size_limit", path=str(path), bytes=written,

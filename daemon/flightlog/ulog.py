@@ -69,7 +69,7 @@ class ULogError(ValueError):
         self.offset = offset
         self.reason = reason
         self.truncated = truncated
-        super().__init__(f"{path}: offset {offset}: {reason}")
+        super().__init__(f"{path}: offset {offset}: {reason}" if offset >= 0 else f"{path}: {reason}")
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,202 @@
+"""Replay a flight log through the control law and compare with what was flown.
+
+The law is deterministic (API.md section 1), and the log holds its inputs exactly (state,
+ControlInput, dt as doubles, the gains as exact JSON, every set_params/reset with the tick
+it preceded). So:
+
+- with the flown gains, the replayed output must equal the logged output to float rounding:
+  a determinism check of the law and of the log (``ReplayResult.identical``);
+- with other gains it answers "what would these gains have commanded?", open loop: the states
+  are the flown ones, not what the new gains would have made the vehicle do.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from daemon.control.params import ControlParams, to_px4
+from daemon.flightlog import schema
+from daemon.flightlog.reader import FlightLog
+
+# |replayed - flown| <= ABS_TOL + REL_TOL * |flown|: "identical to float rounding"
+ABS_TOL = 1e-9
+REL_TOL = 1e-9
+
+
+def default_controller(params: ControlParams) -> Any:
+    try:
+        from daemon.control.controller import PositionController
+    except ImportError as exc:  # pragma: no cover - only until daemon.control.controller exists
+        raise RuntimeError(f"replay needs daemon.control.controller.PositionController: {exc}") from None
+    return PositionController(params)
+
+
+@dataclass(frozen=True)
+class FieldDiff:
+    name: str
+    max_abs: float  # largest |replayed - flown| over all ticks and axes
+    rms: float
+    n_differ: int  # ticks where it differs beyond the tolerance
+    first_seq: int | None  # first such tick
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    path: str
+    n_ticks: int  # ticks in the log
+    n_compared: int  # ticks where the law ran (and was re-run)
+    duration_s: float
+    flown_params: ControlParams | None
+    used_params: ControlParams
+    same_params: bool  # replayed with exactly the gains that were flown
+    param_diffs: tuple[tuple[str, float, float], ...]  # (PX4 name, flown, used)
+    diffs: tuple[FieldDiff, ...]  # one per logged output field
+    t_s: np.ndarray  # tick times (s since the first tick), for plots
+    flown: dict[str, np.ndarray]  # field -> (n, k) as logged
+    replayed: dict[str, np.ndarray]  # field -> (n, k) as recomputed
+    missing_outputs: int  # ticks with inputs but no logged output (dropped / cut)
+
+    @property
+    def identical(self) -> bool:
+        return all(d.n_differ == 0 for d in self.diffs)
+
+
+def _differs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-row mask: a and b differ beyond rounding (NaN matches NaN only)."""
+    nan_a, nan_b = np.isnan(a), np.isnan(b)
+    with np.errstate(invalid="ignore"):
+        close = np.abs(a - b) <= ABS_TOL + REL_TOL * np.abs(b)
+    same = np.where(nan_a | nan_b, nan_a & nan_b, close)
+    return ~same.all(axis=1)
+
+
+def replay(
+    flight: FlightLog,
+    params: ControlParams | None = None,
+    controller_factory: Callable[[ControlParams], Any] | None = None,
+) -> ReplayResult:
+    """Re-run the law over the log. params None = the flown gains (incl. changes in flight)."""
+    flown_params = flight.params
+    if params is None and flown_params is None:
+        raise ValueError(f"{flight.path}: the log has no gains ({schema.PARAMS_INFO_KEY}); give a profile")
+    used = params if params is not None else flown_params
+    assert used is not None
+    follow_changes = params is None or (params == flown_params)
+    ctrl = (controller_factory or default_controller)(used)
+
+    names = [name for name, _, _ in schema.OUTPUT_FIELDS]
+    flown: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    mine: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    seqs: list[int] = []
+    times: list[int] = []
+    missing = 0
+    for tick in flight.ticks():
+        if follow_changes and tick.seq in flight.param_changes:
+            ctrl.set_params(flight.param_changes[tick.seq])
+        if tick.seq in flight.resets:
+            ctrl.reset()
+        if tick.inputs is None:
+            continue
+        out = ctrl.update(tick.state, tick.inputs, tick.dt_s)
+        if tick.output is None:
+            missing += 1
+            continue
+        values = schema.output_values(out, flight.takeoff_states)
+        for name in names:
+            mine[name].append(values[name].reshape(-1))
+            flown[name].append(np.asarray(tick.output[name], dtype=float).reshape(-1))
+        seqs.append(tick.seq)
+        times.append(tick.t_us)
+
+    seq_arr = np.array(seqs, dtype=np.int64)
+    flown_a = {n: np.array(v, dtype=float).reshape(len(seqs), -1) for n, v in flown.items()}
+    mine_a = {n: np.array(v, dtype=float).reshape(len(seqs), -1) for n, v in mine.items()}
+    diffs = []
+    for n in names:
+        a, b = mine_a[n], flown_a[n]
+        if len(seqs) == 0:
+            diffs.append(FieldDiff(n, 0.0, 0.0, 0, None))
+            continue
+        mask = _differs(a, b)
+        d = np.abs(a - b)
+        both_nan = np.isnan(a) & np.isnan(b)
+        d = np.where(both_nan, 0.0, d)
+        d = np.where(np.isnan(d), math.inf, d)  # NaN on one side only: infinitely different
+        finite = d[np.isfinite(d)]
+        max_abs = float(d.max()) if d.size else 0.0
+        rms = float(np.sqrt(np.mean(finite**2))) if finite.size else 0.0
+        first = int(seq_arr[np.argmax(mask)]) if mask.any() else None
+        diffs.append(FieldDiff(n, max_abs, rms, int(mask.sum()), first))
+
+    t_us = np.array(times, dtype=np.int64)
+    t_s = (t_us - t_us[0]) / 1e6 if len(t_us) else np.zeros(0)
+    vs = flight.topic("vehicle_state").records["timestamp"]
+    duration = float((int(vs[-1]) - int(vs[0])) / 1e6) if len(vs) else 0.0
+    return ReplayResult(
+        path=flight.path,
+        n_ticks=flight.n_ticks,
+        n_compared=len(seqs),
+        duration_s=duration,
+        flown_params=flown_params,
+        used_params=used,
+        same_params=params is None or params == flown_params,
+        param_diffs=param_diffs(flown_params, used),
+        diffs=tuple(diffs),
+        t_s=t_s,
+        flown=flown_a,
+        replayed=mine_a,
+        missing_outputs=missing,
+    )
+
+
+def param_diffs(a: ControlParams | None, b: ControlParams) -> tuple[tuple[str, float, float], ...]:
+    if a is None:
+        return ()
+    pa, pb = to_px4(a), to_px4(b)
+    return tuple((k, pa[k], pb[k]) for k in pa if pa[k] != pb[k])
+
+
+def _g(x: float) -> str:
+    return f"{x:.4g}" if math.isfinite(x) else str(x)
+
+
+def summary(result: ReplayResult, profile_label: str = "flown") -> str:
+    """The side-by-side difference summary printed by ``offboardd replay``."""
+    lines = [
+        f"replay {result.path}: {result.n_ticks} ticks ({result.duration_s:.1f} s), "
+        f"law re-run on {result.n_compared}; gains: {profile_label}"
+    ]
+    if result.missing_outputs:
+        lines.append(f"  note: {result.missing_outputs} ticks had inputs but no logged output (dropped records)")
+    if result.param_diffs:
+        lines.append("  gains changed (PX4 name: flown -> replayed):")
+        lines.extend(f"    {k:<18} {_g(fa):>10} -> {_g(fb)}" for k, fa, fb in result.param_diffs)
+    elif not result.same_params:
+        lines.append("  gains: same PX4 values as flown")
+    differing = [d for d in result.diffs if d.n_differ]
+    if differing:
+        lines.append(f"  {'output field':<18} {'max |diff|':>11} {'rms diff':>11} {'ticks differ':>13} {'first tick':>11}")
+        for d in differing:
+            lines.append(
+                f"  {d.name:<18} {_g(d.max_abs):>11} {_g(d.rms):>11} "
+                f"{d.n_differ:>6}/{result.n_compared:<6} {d.first_seq if d.first_seq is not None else '-':>11}"
+            )
+        same = [d.name for d in result.diffs if not d.n_differ]
+        if same:
+            lines.append(f"  unchanged: {', '.join(same)}")
+    if result.same_params:
+        if result.identical:
+            lines.append("result: identical to the flown output (determinism check passed)")
+        else:
+            lines.append("result: DIFFERS from the flown output with the flown gains (determinism check FAILED)")
+    else:
+        lines.append(
+            "result: " + ("no difference in output" if result.identical else "differences above")
+            + " (open loop: the states are the flown ones)"
+        )
+    return "\n".join(lines)
+
