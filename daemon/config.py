@@ -372,8 +372,13 @@ def _check_size(root: yaml.Node, source: str) -> None:
                           "(an alias bomb?); not a config file")
 
 
+_PLAIN_TAGS = {f"tag:yaml.org,2002:{t}" for t in ("str", "int", "float", "bool", "null", "seq", "map", "timestamp")}
+
+
 def _convert(node: yaml.Node, loader: yaml.SafeLoader, path: tuple[str, ...], lines: Lines, source: str) -> Any:
     lines.setdefault(path, node.start_mark.line + 1)
+    if node.tag not in _PLAIN_TAGS:
+        raise ConfigError(source, ".".join(path), f"invalid YAML: unsupported tag {node.tag!r}", node.start_mark.line + 1)
     if isinstance(node, yaml.ScalarNode):
         return loader.construct_object(node)
     if isinstance(node, yaml.SequenceNode):
@@ -484,6 +489,8 @@ def _value(ctx: _Ctx, path: tuple[str, ...], tp: Any, v: Any, meta: Mapping[str,
             v = int(v.replace("o", ""), 8)  # '0660' as a string: octal, like chmod
         if isinstance(v, bool) or not isinstance(v, int):
             raise ctx.error(path, f"must be an integer, got {_tname(v)} {v!r}")
+        if path[-1] == "mode" and not 0 <= v <= 0o777:
+            raise ctx.error(path, f"{oct(v) if v >= 0 else v} is not a file mode (0o000..0o777)")
         _check_range(ctx, path, v, meta.get("min"), meta.get("max"))
         return v
     if tp is float:
@@ -548,7 +555,7 @@ def _check_url(url: str) -> str:
     return ""
 
 
-def _cross_checks(ctx: _Ctx, cfg: Config) -> None:
+def _cross_checks(ctx: _Ctx, cfg: Config, data: Mapping[str, Any]) -> None:
     reason = _check_url(cfg.connection.url)
     if reason:
         raise ctx.error(("connection", "url"), reason)
@@ -565,10 +572,13 @@ def _cross_checks(ctx: _Ctx, cfg: Config) -> None:
     chans = {"roll": rc.roll, "pitch": rc.pitch, "throttle": rc.throttle, "yaw": rc.yaw}
     if rc.mode_switch:
         chans["mode_switch"] = rc.mode_switch
+    given = data.get("rc") or {}
     seen: dict[int, str] = {}
     for name, ch in chans.items():
         if ch in seen:
-            raise ctx.error(("rc", name), f"channel {ch} is already used by {seen[ch]}")
+            # blame the key the file set (a clash with an untouched default is the file's doing)
+            blame, other = (seen[ch], name) if seen[ch] in given and name not in given else (name, seen[ch])
+            raise ctx.error(("rc", blame), f"channel {ch} is already used by {other}")
         seen[ch] = name
     if len(rc.mode_switch_modes) > 6:
         raise ctx.error(("rc", "mode_switch_modes"), "at most 6 switch positions")
@@ -726,7 +736,7 @@ def _build_config(data: dict[str, Any], source: str, lines: Lines) -> Config:
     if cfg.control.profile not in profiles:
         raise ctx.error(("control", "profile"), f"unknown profile {cfg.control.profile!r}"
                         f"{_hint(cfg.control.profile, profiles)}; known: {', '.join(sorted(profiles))}")
-    _cross_checks(ctx, cfg)
+    _cross_checks(ctx, cfg, data)
     return cfg
 
 
