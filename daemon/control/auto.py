@@ -9,7 +9,7 @@ remembered by a task are shifted by estimator resets (``AutoState.shift``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 from .control_math import Vec3
 from .params import ControlParams
@@ -19,9 +19,9 @@ NAN = math.nan
 NAN3: Vec3 = (NAN, NAN, NAN)
 
 
-@dataclass(frozen=True)
-class Setpoint:
-    """What the mode logic hands to the law (NED; NaN = not controlled)."""
+class Setpoint(NamedTuple):
+    """What the mode logic hands to the law (NED; NaN = not controlled). Immutable; a
+    NamedTuple rather than a frozen dataclass because it is built several times per tick."""
 
     pos: Vec3 = NAN3
     vel: Vec3 = NAN3
@@ -33,8 +33,7 @@ class Setpoint:
     lim_dn: float = NAN
 
 
-@dataclass(frozen=True)
-class AutoState:
+class AutoState(NamedTuple):
     key: object = None  # identity of the running task (by value)
     origin: Vec3 = NAN3
     index: int = 0
@@ -75,15 +74,15 @@ def auto_setpoint(
         target_z = o[2] - float(task.alt_m)
         done = s.done or (math.isfinite(pos[2]) and abs(pos[2] - target_z) < p.acceptance_radius_m)
         sp = Setpoint(pos=(o[0], o[1], target_z), lim_up=min(p.tko_speed, p.z_vel_max_up))
-        return sp, replace(s, done=done)
+        return sp, s._replace(done=done)
     if isinstance(task, Land):
         # descend where the task began at MPC_LAND_SPEED; done when our land detector says so
         sp = Setpoint(pos=(o[0], o[1], NAN), vel=(NAN, NAN, p.land_speed), lim_dn=p.land_speed)
-        return sp, replace(s, done=s.done or landed)
+        return sp, s._replace(done=s.done or landed)
     if isinstance(task, Waypoints):
         pts = task.points_ned_yaw
         if not pts:
-            return Setpoint(pos=o), replace(s, done=True)
+            return Setpoint(pos=o), s._replace(done=True)
         i = min(s.index, len(pts) - 1)
         radius = float(task.acceptance_radius_m) if math.isfinite(task.acceptance_radius_m) and task.acceptance_radius_m > 0 else p.acceptance_radius_m
         done = s.done
@@ -102,7 +101,7 @@ def auto_setpoint(
         cruise = float(task.cruise_speed_m_s)
         lim_xy = cruise if math.isfinite(cruise) and cruise > 0 else p.xy_cruise
         sp = Setpoint(pos=(t[0] + d[0], t[1] + d[1], t[2] + d[2]), yaw=float(t[3]), lim_xy=lim_xy)
-        return sp, replace(s, index=i, done=done)
+        return sp, s._replace(index=i, done=done)
     if isinstance(task, Follow):
         tp, tv, off = _vec3(task.target_pos_ned), _vec3(task.target_vel_ned), _vec3(task.offset_ned)
         # position following (target + offset) with the target's velocity fed forward
@@ -115,8 +114,7 @@ def auto_setpoint(
 def shift_auto_state(s: AutoState, delta: Vec3) -> AutoState:
     """Estimator reset: move the remembered origin with the frame."""
     o, d = s.origin, s.shift
-    return replace(
-        s,
+    return s._replace(
         origin=(o[0] + delta[0], o[1] + delta[1], o[2] + delta[2]),
         shift=(d[0] + delta[0], d[1] + delta[1], d[2] + delta[2]),
     )

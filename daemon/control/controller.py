@@ -10,7 +10,7 @@ time is ``dt_s``; same inputs give the same outputs.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -51,7 +51,7 @@ TAKEOFF_MIN_CLIMB_M_S = 0.3
 def _vec3(a: object) -> Vec3:
     """np array / sequence of 3 -> float tuple; anything else -> NaN (bad input, not a crash)."""
     try:
-        v = a.tolist() if isinstance(a, np.ndarray) else list(a)  # type: ignore[union-attr]
+        v = a.tolist() if type(a) is np.ndarray else list(a)  # type: ignore[union-attr]
         if len(v) == 3:
             return (float(v[0]), float(v[1]), float(v[2]))
     except (TypeError, ValueError):
@@ -61,11 +61,12 @@ def _vec3(a: object) -> Vec3:
 
 def _quat(a: object) -> tuple[float, float, float, float] | None:
     try:
-        v = a.tolist() if isinstance(a, np.ndarray) else list(a)  # type: ignore[union-attr]
-        if len(v) == 4 and all(_isf(x) for x in v):
-            n = math.sqrt(sum(x * x for x in v))
-            if n > 1e-6:
-                return (v[0] / n, v[1] / n, v[2] / n, v[3] / n)
+        v = a.tolist() if type(a) is np.ndarray else list(a)  # type: ignore[union-attr]
+        if len(v) == 4:
+            w, x, y, z = float(v[0]), float(v[1]), float(v[2]), float(v[3])
+            n = math.sqrt(w * w + x * x + y * y + z * z)
+            if _isf(n) and n > 1e-6:
+                return (w / n, x / n, y / n, z / n)
     except (TypeError, ValueError):
         pass
     return None
@@ -75,7 +76,7 @@ def _same3(a: Vec3, b: Vec3) -> bool:
     return all(x == y or (x != x and y != y) for x, y in zip(a, b))
 
 
-@dataclass
+@dataclass(slots=True)
 class _Tick:
     """Per-tick scratch the steps share (not kept across ticks)."""
 
@@ -93,6 +94,7 @@ class PositionController:
 
     def __init__(self, params: ControlParams) -> None:
         self._p = params
+        self._g = self._gains(params)
         self.reset()
 
     # ------------------------------------------------------------------ public API
@@ -104,6 +106,7 @@ class PositionController:
         using the last error), so the next output equals the last one for the same state.
         """
         old, self._p = self._p, params
+        self._g = self._gains(params)
         pc = self._pc
         e, vd = self._last_vel_err, self._last_vel_dot
         gp_old, gp_new = self._gains(old)[0], self._gains(params)[0]
@@ -391,7 +394,7 @@ class PositionController:
         sp, self._auto = auto_setpoint(task, self._auto, t.pos, self._land.landed, self._p)
         if _isf(sp.yaw):
             self._yaw_sp = cm.wrap_pi(sp.yaw)
-        return replace(sp, yaw=self._yaw_sp)
+        return sp._replace(yaw=self._yaw_sp)
 
     def _failsafe_setpoint(self, vel: Vec3) -> Setpoint:
         """PX4 failsafe: stop (zero velocity) where velocity is known; without horizontal
@@ -464,7 +467,7 @@ class PositionController:
             sp = Setpoint(acc=(0.0, 0.0, GROUND_IDLE_ACC_DOWN), yaw=sp.yaw)
             self._pc.reset_integral()
         elif not flying and (_isf(sp.pos[2]) or _isf(sp.vel[2])):
-            sp = replace(sp, acc=(sp.acc[0], sp.acc[1], NAN))  # the ramp is not amended by feed-forward
+            sp = sp._replace(acc=(sp.acc[0], sp.acc[1], NAN))  # the ramp is not amended by feed-forward
 
         lim_xy = sp.lim_xy if _isf(sp.lim_xy) else p.xy_vel_max
         up = sp.lim_up if _isf(sp.lim_up) else p.z_vel_max_up
@@ -499,19 +502,24 @@ class PositionController:
             acc_ff = self._drag_feed_forward(acc_ff, vel_sp)
 
         # --- velocity PID -> acceleration -> thrust (today's PX4) ---------------------------
-        gp, gi, gd = self._gains(p)
+        gp, gi, gd = self._g
         res = self._pc.velocity_control(
             vel_sp, vel, vel_dot, acc_ff, dt, gp, gi, gd, tilt, thr_min, p.thr_max, p.thr_xy_marg,
             integrate=not on_ground,
         )
-        self._last_vel_err = tuple(vel_sp[i] - vel[i] for i in range(3))  # type: ignore[assignment]
+        self._last_vel_err = (vel_sp[0] - vel[0], vel_sp[1] - vel[1], vel_sp[2] - vel[2])
         self._last_vel_dot = vel_dot
         thr = self._seed_no_downward_thrust(res.thr_sp)
 
         # --- thrust -> attitude (seed: body z from thrust, x from yaw, y = z x x) -----------
         yaw_sp = sp.yaw if _isf(sp.yaw) else self._yaw_sp
         cx, cy, cz = cm.bodyz_to_dcm((-thr[0], -thr[1], -thr[2]), yaw_sp)
-        pos_used = tuple(sp.pos[i] if _isf(sp.pos[i]) and _isf(vel_sp[i]) else NAN for i in range(3))
+        sp_pos = sp.pos
+        pos_used = (
+            sp_pos[0] if _isf(vel_sp[0]) else NAN,
+            sp_pos[1] if _isf(vel_sp[1]) else NAN,
+            sp_pos[2] if _isf(vel_sp[2]) else NAN,
+        )
         return self._finish(t, armed, cx, cy, cz, thr, acc_sp=res.acc_sp, vel_sp=vel_sp, pos_sp=pos_used, res=res,
                             yaw_rate=sp.yaw_rate)
 
@@ -535,10 +543,12 @@ class PositionController:
             if abs(dz) > dz_max:
                 vz = prev[2] + math.copysign(dz_max, dz)
         out = (vx, vy, vz)
-        self._vel_sp_prev = tuple(  # type: ignore[assignment]
-            out[i] if _isf(out[i]) else (vel[i] if _isf(vel[i]) else 0.0) for i in range(3)
+        self._vel_sp_prev = (
+            vx if _isf(vx) else (vel[0] if _isf(vel[0]) else 0.0),
+            vy if _isf(vy) else (vel[1] if _isf(vel[1]) else 0.0),
+            vz if _isf(vz) else (vel[2] if _isf(vel[2]) else 0.0),
         )
-        return out
+        return (vx, vy, vz)
 
     def _seed_reset_integrals(self, flags) -> None:
         """Seed: in altctl/posctl ``reset_int_z: thrust_int(2) = -thr_hover`` and in posctl
@@ -565,7 +575,7 @@ class PositionController:
         ``_vel_sp = _vel + (thrust_prev - thrust_int - vel_err_d*vel_d) / vel_p``. Today's
         units: the last thrust as an acceleration, minus integral and D, over the P gain. The
         acceleration limiting then walks it to what the sticks ask."""
-        gp, _, gd = self._gains(self._p)
+        gp, _, gd = self._g
         acc_prev = self._acc_from_thrust(self._thr_prev)
         vi = self._pc.vel_int
         out = list(vel_sp)
@@ -676,7 +686,7 @@ class PositionController:
         ):
             self._hte = hte_step(self._hte, -self._vel_dot[2], -self._thr_prev[2], t.dt, p.hte_ht_noise, p.hte_acc_gate)
         self._thr_prev = thr
-        self._acc_sp_prev = tuple(a if _isf(a) else 0.0 for a in acc_sp)  # type: ignore[assignment]
+        self._acc_sp_prev = acc_sp = cm.nan_to_zero(acc_sp)
 
         if res is None:
             z3 = (0.0, 0.0, 0.0)
@@ -684,19 +694,22 @@ class PositionController:
         else:
             tp, ti, td, sxy, sz = res.term_p, res.term_i, res.term_d, res.saturated_xy, res.saturated_z
         mode_done = self._auto.done if self._mode is Mode.AUTO else False
+        # one allocation for all the output vectors (read-only views of it)
+        buf = np.array((*qd, *thr, *acc_sp, *vel_sp, *pos_sp, *tp, *ti, *td))
+        buf.flags.writeable = False
         return ControlOutput(
-            q_ned_frd=np.array(qd),
+            q_ned_frd=buf[0:4],
             roll_rad=roll,
             pitch_rad=pitch,
             yaw_rad=yaw_o,
             thrust=thrust,
-            thrust_ned=np.array(thr),
-            acc_sp_ned=np.array(self._acc_sp_prev),
-            vel_sp_ned=np.array(vel_sp),
-            pos_sp_ned=np.array(pos_sp),
-            term_p=np.array(tp),
-            term_i=np.array(ti),
-            term_d=np.array(td),
+            thrust_ned=buf[4:7],
+            acc_sp_ned=buf[7:10],
+            vel_sp_ned=buf[10:13],
+            pos_sp_ned=buf[13:16],
+            term_p=buf[16:19],
+            term_i=buf[19:22],
+            term_d=buf[22:25],
             saturated_xy=sxy,
             saturated_z=sz,
             hover_thrust=self._pc.hover_thrust,

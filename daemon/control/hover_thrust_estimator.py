@@ -12,7 +12,7 @@ PX4 runs this on the autopilot, but not while we fly attitude offboard, so we ru
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .control_math import G, clamp
 
@@ -22,8 +22,7 @@ ACC_VAR_INIT = 5.0
 VALID_VAR_MAX = 1e-3  # estimate trusted below this variance (std ~0.03)
 
 
-@dataclass(frozen=True)
-class HteState:
+class HteState(NamedTuple):
     hover: float
     var: float
     acc_var: float = ACC_VAR_INIT

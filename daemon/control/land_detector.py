@@ -11,14 +11,13 @@ takeoff is never held back.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 # Low thrust: below 30 % of the way from MPC_THR_MIN to the hover thrust (PX4 MC land detector).
 LOW_THRUST_FRACTION = 0.3
 
 
-@dataclass(frozen=True)
-class LandDetectorState:
+class LandDetectorState(NamedTuple):
     landed: bool = True
     vel_avg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the seed's averaged velocity
     maybe_landed_s: float = 0.0

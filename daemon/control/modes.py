@@ -9,6 +9,7 @@ The seed reads PX4's ``vehicle_control_mode`` flags (``flag_control_manual_enabl
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from .types import Mode
 
@@ -37,8 +38,7 @@ def mode_flags(mode: Mode) -> ModeFlags:
     return MODE_FLAGS[mode]
 
 
-@dataclass(frozen=True)
-class LoopFlags:
+class LoopFlags(NamedTuple):
     """The seed's per-tick flags (same names)."""
 
     run_pos_control: bool
@@ -55,9 +55,4 @@ def begin_tick(mode: Mode, pos_hold_engaged: bool, alt_hold_engaged: bool) -> Lo
     """
     manual_pos = mode is Mode.POSCTL
     manual_alt = mode in (Mode.ALTCTL, Mode.POSCTL)
-    return LoopFlags(
-        run_pos_control=True,
-        run_alt_control=True,
-        pos_hold_engaged=pos_hold_engaged and manual_pos,
-        alt_hold_engaged=alt_hold_engaged and manual_alt,
-    )
+    return LoopFlags(True, True, pos_hold_engaged and manual_pos, alt_hold_engaged and manual_alt)

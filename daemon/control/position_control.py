@@ -8,7 +8,7 @@ The only state is the velocity integrator (in m/s^2) and the hover thrust it is 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .control_math import (
     G,
@@ -17,14 +17,14 @@ from .control_math import (
     add_if_not_nan,
     clamp,
     constrain_xy,
+    nan_to_zero,
     thrust_priority,
 )
 
 _isf = math.isfinite
 
 
-@dataclass(frozen=True)
-class VelocityResult:
+class VelocityResult(NamedTuple):
     acc_sp: Vec3  # acceleration setpoint flown (feed-forward + PID), m/s^2
     thr_sp: Vec3  # normalised thrust vector after tilt, min/max and vertical priority
     term_p: Vec3
@@ -37,16 +37,15 @@ class VelocityResult:
 def input_valid(pos_sp: Vec3, vel_sp: Vec3, acc_sp: Vec3, pos: Vec3, vel: Vec3, vel_dot: Vec3) -> bool:
     """PX4 _inputValid: every axis has some setpoint, x/y come in pairs, controlled states finite."""
     for i in range(3):
-        if not (_isf(pos_sp[i]) or _isf(vel_sp[i]) or _isf(acc_sp[i])):
+        ps, vs = _isf(pos_sp[i]), _isf(vel_sp[i])
+        if not (ps or vs or _isf(acc_sp[i])):
+            return False  # every axis needs some setpoint
+        if ps and not _isf(pos[i]):
+            return False  # a controlled state must be known
+        if vs and not (_isf(vel[i]) and _isf(vel_dot[i])):
             return False
-    if _isf(pos_sp[0]) != _isf(pos_sp[1]) or _isf(vel_sp[0]) != _isf(vel_sp[1]) or _isf(acc_sp[0]) != _isf(acc_sp[1]):
-        return False
-    for i in range(3):
-        if _isf(pos_sp[i]) and not _isf(pos[i]):
-            return False
-        if _isf(vel_sp[i]) and not (_isf(vel[i]) and _isf(vel_dot[i])):
-            return False
-    return True
+    # x and y come in pairs
+    return _isf(pos_sp[0]) == _isf(pos_sp[1]) and _isf(vel_sp[0]) == _isf(vel_sp[1]) and _isf(acc_sp[0]) == _isf(acc_sp[1])
 
 
 def position_control(
@@ -155,12 +154,4 @@ class PositionControl:
                     vi[i] += e[i] * gains_i[i] * dt
             vi[2] = clamp(vi[2], -G, G)
 
-        return VelocityResult(
-            acc_sp=acc,
-            thr_sp=thr,
-            term_p=tuple(x if _isf(x) else 0.0 for x in tp),  # type: ignore[arg-type]
-            term_i=(vi[0], vi[1], vi[2]),
-            term_d=tuple(x if _isf(x) else 0.0 for x in td),  # type: ignore[arg-type]
-            saturated_xy=sat_xy,
-            saturated_z=sat_z,
-        )
+        return VelocityResult(acc, thr, nan_to_zero(tp), (vi[0], vi[1], vi[2]), nan_to_zero(td), sat_xy, sat_z)

@@ -22,8 +22,10 @@ MC_YAW_P = 2.8
 def sticks_valid(s: Sticks | None) -> bool:
     if s is None:
         return False
-    vals = (s.roll, s.pitch, s.yaw, s.throttle)
-    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals)
+    try:
+        return math.isfinite(s.roll + s.pitch + s.yaw + s.throttle)
+    except TypeError:
+        return False
 
 
 def stick_roll_pitch(s: Sticks, tilt_max: float) -> tuple[float, float]:

@@ -8,7 +8,7 @@ wanted climb rate over MPC_TKO_RAMP_T, so thrust grows smoothly from idle.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 from .control_math import G
 
@@ -16,8 +16,7 @@ DISARMED, SPOOLUP, READY, RAMPUP, FLIGHT = "disarmed", "spoolup", "ready_for_tak
 ORDER = {DISARMED: 0, SPOOLUP: 1, READY: 2, RAMPUP: 3, FLIGHT: 4}
 
 
-@dataclass(frozen=True)
-class TakeoffStatus:
+class TakeoffStatus(NamedTuple):
     state: str = DISARMED
     armed_for_s: float = 0.0
     ramp_progress: float = 0.0
@@ -61,7 +60,7 @@ def takeoff_step(
         st = READY
     if skip:  # modes without altitude control (MANUAL) fly the throttle directly
         st = FLIGHT
-    return replace(s, state=st, armed_for_s=armed_for, ramp_progress=min(prog, 1.0))
+    return TakeoffStatus(st, armed_for, min(prog, 1.0))
 
 
 def upward_velocity_limit(s: TakeoffStatus, desired_up: float, z_vel_p_acc: float) -> float:
