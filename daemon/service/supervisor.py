@@ -357,7 +357,7 @@ def step(sv: Supervisor, event: Event, now_s: float) -> Step:
             return Step(sv, (), f"not engaged (state {sv.state.value})")
         actions.append(CommandFallback("hold", "release"))
         actions.append(ResetController("release"))
-        sv = _goto(sv, State.RELEASED, now_s, actions, released_by="command", offboard_requested=False, arm_requested=False, fallback_kind="hold", fallback_since_s=now_s)
+        sv = _goto(sv, State.RELEASED, now_s, actions, released_by="command", mode=None, offboard_requested=False, arm_requested=False, fallback_kind="hold", fallback_since_s=now_s)
         return Step(sv, tuple(actions))
     if isinstance(event, OffboardStarted):
         if sv.state != State.ENGAGING:

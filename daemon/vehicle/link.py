@@ -24,8 +24,8 @@ Design, from the measured facts in ../shared/notes/mavsdk-4.1.md:
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import json
+import queue
 import math
 import threading
 import time
@@ -45,6 +45,19 @@ from mavsdk.plugins.telemetry import Telemetry
 from daemon.vehicle import telemetry as tm
 
 log = structlog.get_logger("offboardd.vehicle")
+_mavsdk_log = structlog.get_logger("mavsdk")
+
+
+def _route_mavsdk_log() -> None:
+    """MAVSDK prints to stdout by default; send its warnings and errors through structlog."""
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    def on_log(level: Any, message: str, file: str | None, line: int) -> bool:
+        if level >= LogLevel.WARN:
+            (_mavsdk_log.error if level >= LogLevel.ERROR else _mavsdk_log.warning)("mavsdk_log", message=message, where=f"{file}:{line}")
+        return True  # suppress the default print
+
+    log_subscribe(on_log)
 
 # PX4 custom_mode -> the flight-mode names MAVSDK uses (telemetry.FlightMode member names).
 _MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
@@ -101,7 +114,7 @@ class Vehicle:
         self._act: Action | None = None
         self._par: Param | None = None
         self._md: MavlinkDirect | None = None
-        self._param_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="offboardd-param")
+        self._param_pool = _DaemonWorker("offboardd-param")
         self._cmd_lock = asyncio.Lock()
         self._send_lock = threading.Lock()  # set_attitude vs the watchdog's emergency stop
         self._task: asyncio.Task | None = None
@@ -124,16 +137,20 @@ class Vehicle:
         self.landed: tm.Latest[str] = tm.Latest()
         self.rc: tm.Latest[dict[str, Any]] = tm.Latest()
         self._rc_lost_since = math.inf
+        # ODOMETRY.quality is only trusted as a validity flag once the vehicle has sent a
+        # non-zero one (0 also means "unknown", which some PX4 versions always send).
+        self._quality_used = False
 
     # ---- lifecycle ----
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
         self.connected_event = asyncio.Event()
         self._cmd_lock = asyncio.Lock()
+        _route_mavsdk_log()
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._sdk = Mavsdk(cfg)
         url = self.cfg.url
-        res = await self._loop.run_in_executor(self._param_pool, self._sdk.add_any_connection, url)
+        res = await self._param_pool.run(self._sdk.add_any_connection, url)
         if getattr(res, "name", str(res)) != "SUCCESS":
             raise CommandError(f"connect {url}", getattr(res, "name", str(res)))
         log.info("vehicle_listening", url=url)
@@ -147,9 +164,13 @@ class Vehicle:
             except (asyncio.CancelledError, Exception):
                 pass
         sdk, self._sdk = self._sdk, None
+        self._off = self._act = self._tel = self._par = self._md = None
+        self._param_pool.stop()
         if sdk is not None:
-            await asyncio.get_running_loop().run_in_executor(self._param_pool, sdk.destroy)
-        self._param_pool.shutdown(wait=False, cancel_futures=True)
+            # destroy() joins MAVSDK's threads; a daemon thread so that exit never waits on it
+            done = threading.Event()
+            threading.Thread(target=lambda: (sdk.destroy(), done.set()), daemon=True, name="offboardd-mavsdk-destroy").start()
+            await asyncio.get_running_loop().run_in_executor(None, done.wait, 0.5)
 
     async def _find_autopilot(self) -> None:
         assert self._sdk and self._loop
@@ -221,7 +242,10 @@ class Vehicle:
         self.heartbeat.put((bool(base & 128), flight_mode_name(int(f.get("custom_mode", 0)), base)))
 
     def _on_odometry(self, msg: MavlinkMessage, _ud: Any) -> None:
-        self.odom.put(tm.decode_odometry(json.loads(msg.fields_json)))
+        od = tm.decode_odometry(json.loads(msg.fields_json))
+        if od.quality > 0:
+            self._quality_used = True
+        self.odom.put(od)
 
     def _on_lpn(self, msg: MavlinkMessage, _ud: Any) -> None:
         self.lpn.put(tm.decode_local_position_ned(json.loads(msg.fields_json)))
@@ -279,7 +303,7 @@ class Vehicle:
             armed=bool(hb[0]) if hb else False,
             flight_mode=hb[1] if hb else "UNKNOWN",
             landed_state=landed or "UNKNOWN",
-            healthy=bool(health.is_local_position_ok) if health is not None else True,
+            healthy=(bool(health.is_local_position_ok) if health is not None else True) and not (self._quality_used and odom is not None and odom.quality == 0),
             health_known=health is not None,
             battery_pct=batt if batt is not None and now - t_batt < 10.0 else math.nan,
             rc_available=rc_ok,
@@ -421,14 +445,52 @@ class Vehicle:
 
     async def read_params(self, names: tuple[str, ...] = STARTUP_PARAMS) -> dict[str, float]:
         """Read parameters one by one on the dedicated param thread (missing ones are left out)."""
-        loop = asyncio.get_running_loop()
         out: dict[str, float] = {}
         for n in names:
-            v = await loop.run_in_executor(self._param_pool, self._get_param_blocking, n)
+            v = await self._param_pool.run(self._get_param_blocking, n)
             if v is not None:
                 out[n] = v
         self.params.update(out)
         return out
+
+
+class _DaemonWorker:
+    """One daemon thread running blocking binding calls in order (params, connection set-up).
+
+    Not a ThreadPoolExecutor: its threads are joined at interpreter exit, and a parameter read
+    blocked in C for seconds would then hold up the 2 s shutdown."""
+
+    def __init__(self, name: str) -> None:
+        self._q: queue.Queue = queue.Queue()
+        self._thread = threading.Thread(target=self._work, name=name, daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            fn, args, loop, fut = item
+            try:
+                res = fn(*args)
+            except BaseException as e:  # handed to the awaiting coroutine
+                loop.call_soon_threadsafe(_set_exc_if_pending, fut, e)
+            else:
+                loop.call_soon_threadsafe(_set_if_pending, fut, res)
+
+    async def run(self, fn: Callable[..., Any], *args: Any) -> Any:
+        loop = asyncio.get_running_loop()
+        fut = loop.create_future()
+        self._q.put((fn, args, loop, fut))
+        return await fut
+
+    def stop(self) -> None:
+        self._q.put(None)
+
+
+def _set_exc_if_pending(fut: asyncio.Future, exc: BaseException) -> None:
+    if not fut.done():
+        fut.set_exception(exc)
 
 
 def _set_if_pending(fut: asyncio.Future, value: Any) -> None:

@@ -80,7 +80,8 @@ class FakePx4:
                 if now >= next_hb:
                     base = 1 | (128 if self.armed else 0)
                     self.send(m.MAVLink_heartbeat_message(2, 12, base, self.custom_mode, 4, 3))
-                    self.send(m.MAVLink_sys_status_message(0x1 | 0x2 | 0x20, 0x1 | 0x2 | 0x20, 0x1 | 0x2 | 0x20 | 0x10000000, 0, 12000, 0, 80, 0, 0, 0, 0, 0, 0))
+                    bits = 0x1 | 0x2 | 0x20 | 0x200000
+                    self.send(m.MAVLink_sys_status_message(bits, bits, bits | 0x10000000, 0, 12000, 0, 80, 0, 0, 0, 0, 0, 0))
                     next_hb = now + 1.0
                 t_us = int((now - self.t0) * 1e6)
                 n, e, d = self.pos

@@ -1,0 +1,616 @@
+"""The daemon: vehicle + control task + watchdog + supervisor + control socket, in one asyncio loop.
+
+One event loop, one control task at a fixed rate. Each tick: take the newest vehicle samples,
+compute the control law when we command, build the supervisor's observation, step the
+supervisor, carry out its actions, and send the attitude setpoint last (only if the supervisor
+still says we command). Commands from the socket are handled between ticks (asyncio runs one
+thing at a time), so a setpoint change, a profile switch or a SIGHUP reload can never land in
+the middle of a tick.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+import signal
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import structlog
+
+from daemon import commands as C
+from daemon import sdnotify
+from daemon.config import Config, ConfigError, load_config
+from daemon.control.controller import PositionController
+from daemon.control.types import (
+    ControlInput,
+    ControlOutput,
+    Follow,
+    Land,
+    Mode,
+    OffboardSetpoint,
+    Sticks,
+    Takeoff,
+    VehicleState,
+    Waypoints,
+)
+from daemon.service import supervisor as S
+from daemon.service.control_task import LoopClock, Watchdog, control_dt
+from daemon.vehicle import telemetry as tm
+from daemon.vehicle.link import CommandError, LinkConfig, Vehicle, check_vehicle_params
+
+log = structlog.get_logger("offboardd")
+
+CENTRE = Sticks(0.0, 0.0, 0.0, 0.5)
+STREAM_BEFORE_START_S = 1.0  # PX4 wants the setpoint stream for about a second before OFFBOARD
+
+
+def limits_from_config(cfg: Config) -> S.Limits:
+    f = cfg.failsafe
+    g = f.geofence
+    return S.Limits(
+        position_stale_s=f.position_stale_s,
+        attitude_stale_s=f.attitude_stale_s,
+        reset_jump_max_m=f.reset_jump_max_m if f.reset_jump_max_m > 0 else None,
+        loop_stall_s=f.loop_stall_s,
+        tracking_error_max_m=f.tracking_error_max_m,
+        tracking_error_time_s=f.tracking_error_time_s,
+        tilt_max_deg=f.tilt_max_deg,
+        battery_land_pct=f.battery_land_pct if f.battery_land_pct > 0 else None,
+        link_lost_s=f.link_lost_s,
+        rc_lost_s=f.rc_lost_s,
+        geofence_north_m=tuple(g.north_m) if g.enabled else None,  # type: ignore[arg-type]
+        geofence_east_m=tuple(g.east_m) if g.enabled else None,  # type: ignore[arg-type]
+        geofence_down_m=tuple(g.down_m) if g.enabled else None,  # type: ignore[arg-type]
+    )
+
+
+def rc_map_from_config(cfg: Config, vehicle_params: dict[str, float]) -> tm.RcMap:
+    rc = cfg.rc
+    modes = tuple(Mode[m] for m in rc.mode_switch_modes) + (Mode.POSCTL,) * 3
+    base = tm.RcMap(roll=rc.roll, pitch=rc.pitch, yaw=rc.yaw, throttle=rc.throttle, mode_switch=rc.mode_switch,
+                    switch_modes=modes[:3], pwm_min_us=rc.pwm_min, pwm_max_us=rc.pwm_max)  # type: ignore[arg-type]
+    if rc.source == "vehicle":
+        return tm.rc_map_from_params(vehicle_params, base)
+    return base
+
+
+@dataclass
+class Source:
+    """What the controller is asked to fly in the current mode (replaced, never mutated)."""
+
+    kind: str  # hold | goto | waypoints | velocity | follow | takeoff | land | sticks
+    offboard: OffboardSetpoint | None = None
+    auto: Takeoff | Land | Waypoints | Follow | None = None
+    expires_mono: float = math.inf  # velocity / follow time to live
+    follow_t_mono: float = math.nan  # when the follow target was measured (extrapolated from it)
+
+
+class App:
+    def __init__(self, cfg: Config, config_path: str | None = None, *, socket_path: str | None = None, env: dict[str, str] | None = None) -> None:
+        self.cfg = cfg
+        self.config_path = config_path
+        self.env = env
+        self.profile = cfg.control.profile
+        self.controller = PositionController(cfg.params(self.profile))
+        self.sv = S.Supervisor(limits=limits_from_config(cfg))
+        self.vehicle = Vehicle(LinkConfig(url=cfg.connection.url, rate_hz=cfg.control.rate_hz,
+                                          system_timeout_s=cfg.connection.system_timeout_s,
+                                          retry_backoff_max_s=cfg.connection.retry_backoff_max_s,
+                                          command_timeout_s=cfg.connection.command_timeout_s))
+        from daemon.config import socket_path as _sp
+
+        self.socket_path = socket_path or _sp(cfg, env)
+        self.source: Source | None = None
+        self.virtual_sticks: Sticks = CENTRE
+        self.sticks_virtual = False
+        self.last_out: ControlOutput | None = None
+        self.last_state: VehicleState | None = None
+        self.last_snap: tm.Snapshot | None = None
+        self.clock = LoopClock(cfg.control.rate_hz, time.monotonic())
+        self.watchdog = Watchdog(cfg.failsafe.loop_stall_s, self._on_stall_thread, lambda: self._commanding_flag)
+        self._commanding_flag = False
+        self._t_ctrl: float | None = None
+        self._prev_odom: tm.Odometry | None = None
+        self._reset_jump_m = 0.0
+        self._tasks: set[asyncio.Task] = set()
+        self._stop = asyncio.Event()
+        self._server: Any = None
+        self._ready_sent = False
+        self._last_wd_notify = 0.0
+        self._last_status_text = ""
+        self._last_tick_mono = time.monotonic()
+        self.param_warnings: list[dict[str, Any]] = []
+        self.rc_map = rc_map_from_config(cfg, {})
+        self.exit_code = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self.request_stop, sig.name)
+        loop.add_signal_handler(signal.SIGHUP, self.reload)
+        from daemon.service.socket_server import serve
+
+        self._server = await serve(self, self.socket_path, self.cfg.socket.mode, self.cfg.socket.max_clients)
+        await self.vehicle.start()
+        self.vehicle.on_connection_change = self._on_connection_change
+        log.info("offboardd_started", socket=self.socket_path, url=self.cfg.connection.url, profile=self.profile, rate_hz=self.cfg.control.rate_hz)
+        self.watchdog.start()
+        ctl = asyncio.create_task(self._control_loop(), name="control")
+        try:
+            await self._stop.wait()
+        finally:
+            await self._shutdown(ctl)
+        return self.exit_code
+
+    def request_stop(self, why: str = "stop") -> None:
+        log.info("stop_requested", signal=why, state=self.sv.state.value)
+        self._stop.set()
+
+    async def _shutdown(self, ctl: asyncio.Task) -> None:
+        t0 = time.monotonic()
+        sdnotify.stopping(f"stopping ({self.sv.state.value})", env=self.env)
+        ctl.cancel()
+        try:
+            await ctl
+        except (asyncio.CancelledError, Exception):
+            pass
+        self.watchdog.stop()
+        if self.sv.commanding or self.vehicle.streaming:
+            # Hand the vehicle to Hold before we go: stop() ends the stream and commands Hold.
+            self._commanding_flag = False
+            try:
+                await asyncio.wait_for(self.vehicle.stop_offboard(urgent=True), 1.2)
+                log.info("shutdown_hold", result="ok", took_s=round(time.monotonic() - t0, 3))
+            except (CommandError, asyncio.TimeoutError) as e:
+                log.error("shutdown_hold", result=str(e) or "timeout")
+                try:
+                    await asyncio.wait_for(self.vehicle.hold(urgent=True), 0.4)
+                except (CommandError, asyncio.TimeoutError):
+                    pass
+        if self._server is not None:
+            await self._server.close()
+        for t in list(self._tasks):
+            t.cancel()
+        try:
+            await asyncio.wait_for(self.vehicle.close(), 0.5)
+        except asyncio.TimeoutError:
+            pass
+        log.info("offboardd_stopped", took_s=round(time.monotonic() - t0, 3))
+
+    def _spawn(self, coro: Any, name: str) -> asyncio.Task:
+        t = asyncio.create_task(coro, name=name)
+        self._tasks.add(t)
+        t.add_done_callback(self._tasks.discard)
+        return t
+
+    def _on_connection_change(self, connected: bool) -> None:
+        if connected:
+            self._spawn(self._startup_checks(), "param-check")
+
+    async def _startup_checks(self) -> None:
+        params = await self.vehicle.read_params()
+        self.rc_map = rc_map_from_config(self.cfg, params)
+        hover = self.cfg.params(self.profile).hover_thrust
+        self.param_warnings = []
+        for event, fields in check_vehicle_params(params, hover):
+            if event == "profile_hover_thrust_far_from_vehicle" and abs(params["MPC_THR_HOVER"] - hover) <= self.cfg.control.hover_warn_diff:
+                continue
+            self.param_warnings.append({"event": event, **fields})
+            log.warning(event, **fields)
+        log.info("vehicle_params", **{k: v for k, v in params.items()})
+
+    # ------------------------------------------------------------------ watchdog
+    def _on_stall_thread(self, stalled_s: float) -> None:
+        # Watchdog thread, event loop possibly blocked: stop the stream now (-> Hold).
+        self._commanding_flag = False
+        self.vehicle.emergency_stop_offboard()
+
+    # ------------------------------------------------------------------ control loop
+    async def _control_loop(self) -> None:
+        self.clock = LoopClock(self.cfg.control.rate_hz, time.monotonic())
+        while True:
+            delay = self.clock.deadline - time.monotonic()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            now = time.monotonic()
+            self.clock.woke(now)
+            try:
+                self._tick(now)
+            except Exception as e:  # a bug must not leave the vehicle flying a stale setpoint
+                log.exception("tick_failed", error=repr(e))
+                self._apply(S.step(self.sv, S.ControllerFault("tick_exception", repr(e)), now), now)
+            self.clock.compute_s.append(time.monotonic() - now)
+
+    def _tick(self, now: float) -> None:
+        gap = now - self._last_tick_mono
+        self._last_tick_mono = now
+        self.watchdog.beat()
+        stalled = self.watchdog.take()
+        if stalled is not None:
+            log.error("loop_stalled", stalled_s=round(max(gap, stalled), 3), bound_s=self.cfg.failsafe.loop_stall_s)
+            self._apply(S.step(self.sv, S.LoopStalled(max(gap, stalled)), now), now)
+
+        snap = self.vehicle.snapshot(now)
+        self.last_snap = snap
+        state = self._vehicle_state(snap)
+        self.last_state = state
+        out: ControlOutput | None = None
+        finite = True
+        if self.sv.commanding and state is not None:
+            dt = control_dt(state.t_s, self._t_ctrl, self.clock.period_s)
+            self._t_ctrl = state.t_s if (self._t_ctrl is None or state.t_s > self._t_ctrl) else self._t_ctrl + dt
+            try:
+                out = self.controller.update(state, self._control_input(now, state), dt)
+            except Exception as e:
+                log.exception("controller_failed", error=repr(e))
+                self._apply(S.step(self.sv, S.ControllerFault("controller_exception", repr(e)), now), now)
+                out = None
+            if out is not None:
+                finite = all(math.isfinite(x) for x in (out.roll_rad, out.pitch_rad, out.yaw_rad, out.thrust))
+                self.last_out = out
+            self.clock.state_age_s.append(snap.odom_age_s)
+        obs = self._observation(snap, state, out, finite, now)
+        self._apply(S.step(self.sv, S.Tick(obs), now), now)
+
+        # the setpoint goes out last, and only if we still command after this tick's decisions
+        self._commanding_flag = self.sv.commanding
+        if self.sv.commanding and out is not None and finite and self.watchdog.tripped_s is None:
+            self.vehicle.send_attitude(math.degrees(out.roll_rad), math.degrees(out.pitch_rad), math.degrees(out.yaw_rad), min(1.0, max(0.0, out.thrust)))
+        self._notify(now)
+
+    def _vehicle_state(self, snap: tm.Snapshot) -> VehicleState | None:
+        od = snap.odom
+        if od is None or snap.q_ned_frd is None:
+            return None
+        pos = np.array(od.pos_ned, dtype=float)
+        if not self._pos_valid(snap):
+            pos = np.full(3, np.nan)
+        # estimator reset: how far the estimate jumped (beyond what the velocity explains)
+        self._reset_jump_m = 0.0
+        prev = self._prev_odom
+        if prev is not None and od is not prev and od.reset_counter != prev.reset_counter:
+            dt = max(0.0, od.t_s - prev.t_s) if math.isfinite(od.t_s - prev.t_s) else 0.0
+            pred = np.asarray(prev.pos_ned) + np.nan_to_num(np.asarray(prev.vel_ned)) * min(dt, 0.2)
+            jump = np.asarray(od.pos_ned) - pred
+            self._reset_jump_m = float(np.linalg.norm(np.nan_to_num(jump)))
+            log.info("estimator_reset", counter=od.reset_counter, jump_m=round(self._reset_jump_m, 3))
+        self._prev_odom = od
+        q = np.asarray(snap.q_ned_frd, dtype=float)
+        return VehicleState(t_s=od.t_s, pos_ned=pos, vel_ned=np.array(od.vel_ned, dtype=float), q_ned_frd=q,
+                            yaw_rad=tm.yaw_of(q), armed=snap.armed, xy_reset_counter=od.reset_counter, z_reset_counter=od.reset_counter)
+
+    @staticmethod
+    def _pos_valid(snap: tm.Snapshot) -> bool:
+        od = snap.odom
+        return od is not None and bool(np.all(np.isfinite(od.pos_ned))) and bool(np.all(np.isfinite(od.vel_ned))) and snap.healthy
+
+    def _control_input(self, now: float, state: VehicleState) -> ControlInput:
+        mode = self.sv.mode or Mode.OFFBOARD
+        if mode in S.STICK_MODES:
+            return ControlInput(mode, sticks=self._sticks())
+        src = self.source
+        if src is None or (mode == Mode.AUTO and src.auto is None) or (mode == Mode.OFFBOARD and src.offboard is None) or not np.all(np.isfinite(self._src_pos(src, mode))):
+            src = self._hold_source(state)  # fixed once, not re-made every tick
+            self.source = src
+        if mode == Mode.AUTO:
+            task = src.auto
+            if isinstance(task, Follow) and math.isfinite(src.follow_t_mono):
+                ahead = min(now - src.follow_t_mono, 1.0)  # extrapolate the target since its update
+                task = replace(task, target_pos_ned=np.asarray(task.target_pos_ned) + np.asarray(task.target_vel_ned) * ahead)
+            return ControlInput(Mode.AUTO, auto=task)
+        return ControlInput(Mode.OFFBOARD, offboard=src.offboard)
+
+    @staticmethod
+    def _src_pos(src: Source, mode: Mode) -> np.ndarray:
+        """The held position of a hold source (must be finite); zeros for the other kinds."""
+        if src.kind != "hold":
+            return np.zeros(3)
+        if mode == Mode.AUTO and isinstance(src.auto, Waypoints):
+            return np.array(src.auto.points_ned_yaw[0][:3])
+        return np.asarray(src.offboard.pos_ned if src.offboard is not None else np.full(3, np.nan))
+
+    def _sticks(self) -> Sticks:
+        snap = self.last_snap
+        if not self.sticks_virtual and snap is not None and snap.rc_fields is not None and self.rc_map.sticks_mapped:
+            s = tm.sticks_from_rc(snap.rc_fields, self.rc_map)
+            if s is not None:
+                return s
+        return self.virtual_sticks
+
+    def _sticks_from_rc(self) -> bool:
+        snap = self.last_snap
+        return not self.sticks_virtual and self.rc_map.sticks_mapped and snap is not None and (snap.rc_fields is not None or snap.rc_lost_for_s > 0)
+
+    def _hold_source(self, state: VehicleState | None) -> Source:
+        """Hold where the vehicle is now, as an offboard setpoint and as an auto task."""
+        pos = np.array(state.pos_ned, dtype=float) if state is not None else np.full(3, np.nan)
+        yaw = state.yaw_rad if state is not None else math.nan
+        p = self.controller.params
+        wp = Waypoints(((float(pos[0]), float(pos[1]), float(pos[2]), yaw),), p.xy_cruise, p.acceptance_radius_m)
+        return Source("hold", offboard=OffboardSetpoint(pos_ned=pos, yaw_rad=yaw), auto=wp)
+
+    def _observation(self, snap: tm.Snapshot, state: VehicleState | None, out: ControlOutput | None, finite: bool, now: float) -> S.Observation:
+        pos = tuple(float(x) for x in snap.odom.pos_ned) if snap.odom is not None else (math.nan,) * 3
+        tracking = math.nan
+        if out is not None and state is not None and self.source is not None and self.source.kind in ("hold", "goto", "waypoints", "follow"):
+            sp = np.asarray(out.pos_sp_ned, dtype=float)
+            if np.all(np.isfinite(sp)) and np.all(np.isfinite(state.pos_ned)):
+                tracking = float(np.linalg.norm(sp - state.pos_ned))
+        overdue = -math.inf
+        if self.source is not None and math.isfinite(self.source.expires_mono) and self.sv.mode in (Mode.OFFBOARD, Mode.AUTO):
+            overdue = now - self.source.expires_mono
+        rc_mode = tm.mode_from_rc(snap.rc_fields, self.rc_map) if snap.rc_fields is not None else None
+        return S.Observation(
+            connected=snap.connected,
+            armed=snap.armed,
+            flight_mode=snap.flight_mode,
+            pos_ned=pos,  # type: ignore[arg-type]
+            pos_valid=self._pos_valid(snap),
+            healthy=snap.healthy,
+            pos_age_s=snap.odom_age_s,
+            att_age_s=snap.att_age_s,
+            link_age_s=snap.link_age_s,
+            reset_jump_m=self._reset_jump_m,
+            tilt_deg=tm.tilt_deg_of(snap.q_ned_frd) if snap.q_ned_frd is not None else 0.0,
+            tracking_error_m=tracking,
+            output_finite=finite,
+            setpoint_overdue_s=overdue,
+            rc_available=snap.rc_available,
+            rc_lost_for_s=snap.rc_lost_for_s,
+            sticks_from_rc=self._sticks_from_rc(),
+            battery_pct=snap.battery_pct,
+            rc_mode=rc_mode,
+            streaming=self.vehicle.streaming,
+        )
+
+    # ------------------------------------------------------------------ supervisor actions
+    def _apply(self, st: S.Step, now: float) -> None:
+        self.sv = st.sv
+        for a in st.actions:
+            if isinstance(a, S.Log):
+                getattr(log, a.level)(a.event, **a.fields)
+            elif isinstance(a, S.ResetController):
+                self.controller.reset()
+                self._t_ctrl = None
+            elif isinstance(a, S.SetMode):
+                self._on_set_mode(a)
+            elif isinstance(a, S.Arm):
+                self._spawn(self._do_arm(), "arm")
+            elif isinstance(a, S.StartOffboard):
+                self._spawn(self._do_start_offboard(), "offboard-start")
+            elif isinstance(a, S.CommandFallback):
+                self._commanding_flag = self.sv.commanding
+                self._spawn(self._do_fallback(a.kind, a.reason), f"fallback-{a.kind}")
+
+    def _on_set_mode(self, a: S.SetMode) -> None:
+        # Bumpless: the new mode starts from where the vehicle is now (position hold / centred
+        # sticks); the controller keeps its integrators across the switch. A command that
+        # switched the mode sets its own source right after this.
+        if a.new in S.STICK_MODES:
+            self.virtual_sticks = CENTRE
+        else:
+            self.source = self._hold_source(self.last_state)
+        log.info("setpoint_source", mode=a.new.name, kind=self.source.kind if self.source else None)
+
+    async def _do_arm(self) -> None:
+        try:
+            await self.vehicle.arm()
+            ev: S.Event = S.ArmResult(True)
+        except CommandError as e:
+            log.warning("arm_failed", result=e.result)
+            ev = S.ArmResult(False, e.result)
+        self._apply(S.step(self.sv, ev, time.monotonic()), time.monotonic())
+
+    async def _do_start_offboard(self) -> None:
+        # setpoints must already be streaming (MAVSDK refuses start() otherwise; PX4 wants ~1 s)
+        while self.sv.state == S.State.ENGAGING:
+            streamed = time.monotonic() - self.vehicle.stream_since_mono
+            if self.vehicle.streaming and streamed >= STREAM_BEFORE_START_S:
+                break
+            await asyncio.sleep(0.02)
+        if self.sv.state != S.State.ENGAGING:
+            return
+        try:
+            await self.vehicle.start_offboard()
+            ev: S.Event = S.OffboardStarted(True)
+        except CommandError as e:
+            log.warning("offboard_start_failed", result=e.result)
+            ev = S.OffboardStarted(False, e.result)
+        self._apply(S.step(self.sv, ev, time.monotonic()), time.monotonic())
+
+    async def _do_fallback(self, kind: str, reason: str) -> None:
+        t0 = time.monotonic()
+        ok, err = True, ""
+        try:
+            await self.vehicle.stop_offboard(urgent=True)  # ends the stream; MAVSDK commands Hold
+        except CommandError as e:
+            ok, err = False, e.result
+            if kind == "hold":
+                try:
+                    await self.vehicle.hold(urgent=True)
+                    ok, err = True, ""
+                except CommandError as e2:
+                    err = f"{err}; hold: {e2.result}"
+        if kind == "land":
+            try:
+                await self.vehicle.land(urgent=True)
+                ok, err = True, ""
+            except CommandError as e:
+                ok, err = False, e.result
+        log.info("fallback_commanded", kind=kind, reason=reason, ok=ok, error=err, took_s=round(time.monotonic() - t0, 3))
+        self._apply(S.step(self.sv, S.FallbackResult(kind, ok, err), time.monotonic()), time.monotonic())
+
+    # ------------------------------------------------------------------ sd_notify
+    def _notify(self, now: float) -> None:
+        if not self._ready_sent and self.vehicle.connected and self._server is not None:
+            sdnotify.ready(f"connected, {self.sv.state.value}", env=self.env)
+            self._ready_sent = True
+            log.info("ready", socket=self.socket_path)
+        text = self.sv.state.value + (f" {self.sv.mode.name}" if self.sv.mode else "")
+        if text != self._last_status_text:
+            sdnotify.status(text, env=self.env)
+            self._last_status_text = text
+        # WATCHDOG=1 only from a loop that ticks on time
+        if now - self._last_wd_notify >= 0.5 and self.watchdog.tripped_s is None:
+            late = self.clock.jitter_s[-1] if self.clock.jitter_s else 0.0
+            if late < self.cfg.failsafe.loop_stall_s:
+                sdnotify.watchdog(env=self.env)
+                self._last_wd_notify = now
+
+    # ------------------------------------------------------------------ reload
+    def reload(self) -> None:
+        """SIGHUP: re-read the config, validated first; applied between ticks without a bump."""
+        sdnotify.reloading(env=self.env)
+        path = self.config_path
+        try:
+            new = load_config(path)
+            new = new.with_overrides(profile=self.profile if self.profile in new.profiles else None)
+            params = new.params(self.profile if self.profile in new.profiles else new.control.profile)
+        except (ConfigError, KeyError) as e:
+            log.error("reload_rejected", file=path, error=str(e), kept=self.cfg.source)
+            sdnotify.ready(self.sv.state.value, env=self.env)
+            return
+        changed = [s for s in ("connection", "socket") if getattr(new, s) != getattr(self.cfg, s)]
+        if changed:
+            log.warning("reload_needs_restart", sections=changed)
+        if new.control.rate_hz != self.cfg.control.rate_hz:
+            self.clock.set_rate(new.control.rate_hz, time.monotonic())
+        self.profile = self.profile if self.profile in new.profiles else new.control.profile
+        self.controller.set_params(params)
+        self.cfg = new
+        self.sv = replace(self.sv, limits=limits_from_config(new))
+        self.watchdog.stall_s = new.failsafe.loop_stall_s
+        log.info("reloaded", file=path, profile=self.profile)
+        sdnotify.ready(self.sv.state.value, env=self.env)
+
+    # ------------------------------------------------------------------ commands
+    def status(self) -> dict[str, Any]:
+        snap, st, out = self.last_snap, self.last_state, self.last_out
+        src = self.source
+        return {
+            **self.sv.as_dict(),
+            "armed": snap.armed if snap else False,
+            "connected": self.vehicle.connected,
+            "flight_mode": snap.flight_mode if snap else "UNKNOWN",
+            "landed_state": snap.landed_state if snap else "UNKNOWN",
+            "position_ned": list(snap.odom.pos_ned) if snap and snap.odom else None,
+            "velocity_ned": list(snap.odom.vel_ned) if snap and snap.odom else None,
+            "yaw_deg": math.degrees(st.yaw_rad) if st else None,
+            "position_age_s": snap.odom_age_s if snap else None,
+            "battery_pct": snap.battery_pct if snap else None,
+            "setpoint": {
+                "kind": src.kind if src else None,
+                "pos_sp_ned": list(out.pos_sp_ned) if out is not None and self.sv.commanding else None,
+                "vel_sp_ned": list(out.vel_sp_ned) if out is not None and self.sv.commanding else None,
+                "thrust": out.thrust if out is not None and self.sv.commanding else None,
+                "expires_in_s": (src.expires_mono - time.monotonic()) if src and math.isfinite(src.expires_mono) else None,
+                "auto_done": out.auto_done if out is not None else None,
+            },
+            "profile": self.profile,
+            "hover_thrust": out.hover_thrust if out is not None else None,
+            "loop": {**self.clock.figures(), "watchdog_trips": self.watchdog.trips, "setpoints_sent": self.vehicle.setpoints_sent},
+            "vehicle_warnings": self.param_warnings,
+            "config": self.cfg.source,
+        }
+
+    def handle(self, cmd: C.Command) -> tuple[bool, Any]:
+        """One parsed request -> (ok, state | error). A refused request changes nothing."""
+        now = time.monotonic()
+        st = self.last_state
+        p = self.controller.params
+        if isinstance(cmd, C.Status):
+            return True, self.status()
+        if isinstance(cmd, C.Engage):
+            return self._engage(Mode[cmd.mode], None, arm=False, now=now)
+        if isinstance(cmd, C.Takeoff):
+            alt = cmd.alt_m if cmd.alt_m is not None else p.takeoff_alt_m
+            return self._engage(Mode.AUTO, Source("takeoff", auto=Takeoff(float(alt))), arm=True, now=now)
+        if isinstance(cmd, C.Release):
+            return self._step_request(S.ReleaseRequest(), now)
+        if isinstance(cmd, C.Profile):
+            if cmd.name not in self.cfg.profiles:
+                return False, f"profile: unknown profile {cmd.name!r}"
+            self.controller.set_params(self.cfg.params(cmd.name))
+            self.profile = cmd.name
+            log.info("profile_changed", profile=cmd.name)
+            return True, self.status()
+        if isinstance(cmd, C.SticksCmd):
+            self.virtual_sticks = Sticks(cmd.roll, cmd.pitch, cmd.yaw, cmd.throttle)
+            self.sticks_virtual = True
+            return True, self.status()
+        if isinstance(cmd, (C.Hold, C.Land)) and not self.sv.commanding:
+            return self._px4_command("hold" if isinstance(cmd, C.Hold) else "land")
+        if not self.sv.commanding:
+            return False, f"{C.command_name(cmd)}: not engaged (state {self.sv.state.value}); engage or takeoff first"
+        if isinstance(cmd, C.Hold):
+            return self._set_source(Mode.OFFBOARD, self._hold_source(st), now)
+        if isinstance(cmd, C.Land):
+            return self._set_source(Mode.AUTO, Source("land", auto=Land()), now)
+        if isinstance(cmd, C.Goto):
+            yaw = cmd.yaw_rad if cmd.yaw_rad is not None else math.nan
+            wp = Waypoints(((cmd.n, cmd.e, cmd.d, yaw),), p.xy_cruise, p.acceptance_radius_m)
+            return self._set_source(Mode.AUTO, Source("goto", auto=wp), now)
+        if isinstance(cmd, C.WaypointsCmd):
+            wp = Waypoints(tuple(cmd.points), cmd.cruise_speed_m_s or p.xy_cruise, cmd.acceptance_radius_m or p.acceptance_radius_m)
+            return self._set_source(Mode.AUTO, Source("waypoints", auto=wp), now)
+        if isinstance(cmd, C.Velocity):
+            ttl = cmd.ttl_s if cmd.ttl_s is not None else self.cfg.failsafe.setpoint_ttl_s
+            yaw_rate = cmd.yaw_rate_rad_s if cmd.yaw_rate_rad_s is not None else math.nan
+            sp = OffboardSetpoint(vel_ned=np.array([cmd.vn, cmd.ve, cmd.vd]), yaw_rate_rad_s=yaw_rate)
+            return self._set_source(Mode.OFFBOARD, Source("velocity", offboard=sp, expires_mono=now + ttl), now)
+        if isinstance(cmd, C.FollowCmd):
+            f = Follow(np.array([cmd.n, cmd.e, cmd.d]), np.array([cmd.vn, cmd.ve, cmd.vd]), np.array(cmd.offset_ned, dtype=float))
+            src = Source("follow", auto=f, expires_mono=now + self.cfg.failsafe.setpoint_ttl_s, follow_t_mono=now)
+            return self._set_source(Mode.AUTO, src, now)
+        return False, f"unsupported command {type(cmd).__name__}"
+
+    def _engage(self, mode: Mode, source: Source | None, arm: bool, now: float) -> tuple[bool, Any]:
+        st = S.step(self.sv, S.EngageRequest(mode, arm=arm), now)
+        if st.error:  # the socket server logs the rejection
+            return False, f"engage {mode.name}: {st.error}"
+        if mode in S.STICK_MODES:
+            self.sticks_virtual = False
+            self.virtual_sticks = CENTRE
+        self._apply(st, now)  # SetMode re-initialises the source (hold where we are)
+        if source is not None:
+            self.source = source
+        return True, self.status()
+
+    def _set_source(self, mode: Mode, source: Source, now: float) -> tuple[bool, Any]:
+        prev_src = self.source
+        self.source = source
+        if self.sv.mode != mode:
+            st = S.step(self.sv, S.EngageRequest(mode), now)
+            if st.error:
+                self.source = prev_src
+                return False, st.error
+            self._apply(st, now)
+            self.source = source  # SetMode may have re-initialised it
+        log.info("setpoint_source", mode=mode.name, kind=source.kind)
+        return True, self.status()
+
+    def _step_request(self, ev: S.Event, now: float) -> tuple[bool, Any]:
+        st = S.step(self.sv, ev, now)
+        if st.error:
+            return False, st.error
+        self._apply(st, now)
+        return True, self.status()
+
+    def _px4_command(self, kind: str) -> tuple[bool, Any]:
+        if not self.vehicle.connected:
+            return False, f"{kind}: no vehicle connected"
+
+        async def go() -> None:
+            try:
+                await (self.vehicle.hold() if kind == "hold" else self.vehicle.land())
+            except CommandError as e:
+                log.warning("px4_command_failed", command=kind, result=e.result)
+
+        self._spawn(go(), f"px4-{kind}")
+        return True, self.status()
