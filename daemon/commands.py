@@ -278,7 +278,7 @@ def _check_position(a: _Args, n: float, e: float, d: float, limits: LimitsConfig
     if dist > limits.max_distance_m:
         raise a.err(f"{p}n/e", f"target {dist:.1f} m from the origin exceeds limits.max_distance_m "
                     f"{limits.max_distance_m:g} m")
-    alt = -d
+    alt = 0.0 - d  # (not -d: no "-0 m" in messages)
     if not limits.min_altitude_m <= alt <= limits.max_altitude_m:
         raise a.err(f"{p}d", f"altitude {alt:g} m (d = {d:g}) is outside limits "
                     f"[{limits.min_altitude_m:g}, {limits.max_altitude_m:g}] m")
