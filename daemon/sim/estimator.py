@@ -1,0 +1,212 @@
+"""The simulated vehicle's state estimate: ground truth plus the errors PX4's EKF2 shows on SIH.
+
+By default it errs the way EKF2 did in shared/data/px4-sitl-sih (section 5 of its README):
+a slowly wandering position offset of tens of centimetres, mostly vertical; correlated
+velocity error of 0.1-0.3 m/s; heading drift of a few degrees; a small tilt error that only
+builds up in the air. Every error is a seeded Gauss-Markov process, so a seed reproduces it.
+Position and velocity become valid ``valid_after_s`` after start (PX4: about 1.7 s) unless
+``instant``. Faults: a position jump with reset counters (an EKF reset), freeze, invalidate.
+Ground truth is never touched.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from dataclasses import dataclass, replace
+
+from daemon.sim.onboard import qmul, quat_from_euler, yaw_from_quat
+
+_DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Errors, rate and delay of the estimate (SI units; sigmas are stationary std devs)."""
+
+    rate_hz: float = 83.3  # EKF2 with EKF2_PREDICT_US 10 ms on a 250 Hz IMU: every 3rd sample
+    delay_s: float = 0.0
+    valid_after_s: float = 1.7
+    instant: bool = False
+    pos_offset_sigma_m: tuple[float, float, float] = (0.10, 0.10, 0.25)
+    pos_offset_tau_s: float = 60.0
+    pos_noise_m: float = 0.01
+    vel_error_sigma_m_s: tuple[float, float, float] = (0.10, 0.10, 0.05)
+    vel_error_tau_s: float = 1.0
+    vel_noise_m_s: float = 0.02
+    heading_drift_sigma_deg: float = 3.0
+    heading_drift_tau_s: float = 60.0
+    # PX4 showed 1-3 deg in the air; the default is smaller so that open-loop attitude
+    # hovers (thrust-only tests) drift a few cm per second rather than tens.
+    tilt_error_sigma_deg: float = 0.3
+    tilt_error_tau_s: float = 20.0
+    gyro_noise_rad_s: tuple[float, float, float] = (0.14, 0.07, 0.03)  # SIH's, in flight
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 250.0):
+            raise ValueError(f"EstimatorConfig.rate_hz must be in [1, 250], got {self.rate_hz!r}")
+        if not (math.isfinite(self.delay_s) and 0.0 <= self.delay_s <= 1.0):
+            raise ValueError(f"EstimatorConfig.delay_s must be in [0, 1] s, got {self.delay_s!r}")
+        for name in ("valid_after_s", "pos_noise_m", "vel_noise_m_s", "heading_drift_sigma_deg", "tilt_error_sigma_deg"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"EstimatorConfig.{name} must be >= 0, got {v!r}")
+        for name in ("pos_offset_tau_s", "vel_error_tau_s", "heading_drift_tau_s", "tilt_error_tau_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"EstimatorConfig.{name} must be > 0, got {v!r}")
+        for name in ("pos_offset_sigma_m", "vel_error_sigma_m_s", "gyro_noise_rad_s"):
+            v = getattr(self, name)
+            if len(v) != 3 or not all(math.isfinite(x) and x >= 0.0 for x in v):
+                raise ValueError(f"EstimatorConfig.{name} must be 3 numbers >= 0, got {v!r}")
+
+    @staticmethod
+    def perfect(**overrides: object) -> "EstimatorConfig":
+        """Estimate = truth (no noise, no drift, valid at once); keyword args override."""
+        base = EstimatorConfig(
+            instant=True,
+            pos_offset_sigma_m=(0.0, 0.0, 0.0),
+            pos_noise_m=0.0,
+            vel_error_sigma_m_s=(0.0, 0.0, 0.0),
+            vel_noise_m_s=0.0,
+            heading_drift_sigma_deg=0.0,
+            tilt_error_sigma_deg=0.0,
+            gyro_noise_rad_s=(0.0, 0.0, 0.0),
+        )
+        return replace(base, **overrides)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What the vehicle believes (as PX4 publishes it). Positions NED about the start point."""
+
+    t_s: float  # sample time of the estimate (vehicle clock)
+    pos_ned: tuple[float, float, float]
+    vel_ned: tuple[float, float, float]
+    acc_ned: tuple[float, float, float]
+    q_ned_frd: tuple[float, float, float, float]
+    yaw_rad: float
+    omega_frd: tuple[float, float, float]
+    xy_valid: bool
+    z_valid: bool
+    v_xy_valid: bool
+    v_z_valid: bool
+    attitude_valid: bool
+    xy_reset_counter: int
+    z_reset_counter: int
+    delta_xy_m: tuple[float, float]  # the last xy reset's jump
+    delta_z_m: float  # the last z reset's jump
+    dist_bottom_m: float  # range finder (SIH simulates one): height above ground
+    frozen: bool
+
+    @property
+    def pos_valid(self) -> bool:
+        return self.xy_valid and self.z_valid
+
+
+def _ou(x: float, sigma: float, dt: float, tau: float, gauss: "random.Random.gauss") -> float:  # type: ignore[name-defined]
+    if sigma <= 0.0:
+        return 0.0
+    k = dt / tau
+    return x - k * x + sigma * math.sqrt(2.0 * k) * gauss(0.0, 1.0)
+
+
+class Estimator:
+    """Produces ``Estimate``s from truth samples; owns the error processes and the faults."""
+
+    def __init__(self, config: EstimatorConfig, rng: random.Random, sim_dt_s: float) -> None:
+        self.config = config
+        self.rng = rng
+        self.divider = max(1, int(round(1.0 / (config.rate_hz * sim_dt_s))))
+        self.dt = self.divider * sim_dt_s
+        self.delay_samples = int(round(config.delay_s / sim_dt_s))
+        self._buf: deque[tuple] = deque(maxlen=self.delay_samples + 1)
+        self.pos_off = [0.0, 0.0, 0.0]
+        self.vel_err = [0.0, 0.0, 0.0]
+        self.jump = [0.0, 0.0, 0.0]  # accumulated injected jumps
+        self.heading_err = 0.0
+        self.tilt_err = [0.0, 0.0]
+        self.xy_reset_counter = 0
+        self.z_reset_counter = 0
+        self.delta_xy = (0.0, 0.0)
+        self.delta_z = 0.0
+        self.frozen = False
+        self.forced_invalid = False
+        self.q_err = (1.0, 0.0, 0.0, 0.0)
+        self.internal: Estimate | None = None  # what the onboard controllers fly on
+        self.published: Estimate | None = None  # what the outside sees (may be frozen)
+
+    def push_truth(self, sample: tuple) -> None:
+        """Record the truth of this step: (t, pos, vel, acc, q, omega, height, in_air)."""
+        self._buf.append(sample)
+
+    def update(self) -> Estimate:
+        cfg = self.config
+        t, pos, vel, acc, q, omega, height, in_air = self._buf[0]
+        dt = self.dt
+        g = self.rng.gauss
+        po, ve = self.pos_off, self.vel_err
+        for i in range(3):
+            po[i] = _ou(po[i], cfg.pos_offset_sigma_m[i], dt, cfg.pos_offset_tau_s, g)
+            ve[i] = _ou(ve[i], cfg.vel_error_sigma_m_s[i], dt, cfg.vel_error_tau_s, g)
+        self.heading_err = _ou(self.heading_err, cfg.heading_drift_sigma_deg * _DEG, dt, cfg.heading_drift_tau_s, g)
+        te = self.tilt_err
+        if in_air:
+            te[0] = _ou(te[0], cfg.tilt_error_sigma_deg * _DEG, dt, cfg.tilt_error_tau_s, g)
+            te[1] = _ou(te[1], cfg.tilt_error_sigma_deg * _DEG, dt, cfg.tilt_error_tau_s, g)
+        else:
+            # On the ground EKF2 and truth agreed within 0.6 deg: the error relaxes.
+            te[0] -= te[0] * dt / 2.0
+            te[1] -= te[1] * dt / 2.0
+        self.q_err = quat_from_euler(te[0], te[1], self.heading_err)
+        pn, vn = cfg.pos_noise_m, cfg.vel_noise_m_s
+        j = self.jump
+        est_pos = tuple(pos[i] + po[i] + j[i] + (g(0.0, pn) if pn > 0.0 else 0.0) for i in range(3))
+        est_vel = tuple(vel[i] + ve[i] + (g(0.0, vn) if vn > 0.0 else 0.0) for i in range(3))
+        q_est = qmul(self.q_err, q)
+        valid = (cfg.instant or t >= cfg.valid_after_s) and not self.forced_invalid
+        att_valid = (cfg.instant or t >= 0.5) and not self.forced_invalid
+        est = Estimate(
+            t_s=t,
+            pos_ned=est_pos,  # type: ignore[arg-type]
+            vel_ned=est_vel,  # type: ignore[arg-type]
+            acc_ned=tuple(acc),  # type: ignore[arg-type]
+            q_ned_frd=q_est,
+            yaw_rad=yaw_from_quat(q_est),
+            omega_frd=tuple(omega),  # type: ignore[arg-type]
+            xy_valid=valid,
+            z_valid=valid,
+            v_xy_valid=valid,
+            v_z_valid=valid,
+            attitude_valid=att_valid,
+            xy_reset_counter=self.xy_reset_counter,
+            z_reset_counter=self.z_reset_counter,
+            delta_xy_m=self.delta_xy,
+            delta_z_m=self.delta_z,
+            dist_bottom_m=height,
+            frozen=self.frozen,
+        )
+        self.internal = est
+        if not self.frozen or self.published is None:
+            self.published = est
+        return est
+
+    def attitude(self, q_true: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        """The attitude estimate for this step (no delay: EKF2's output predictor)."""
+        return qmul(self.q_err, q_true)
+
+    def jump_position(self, dn: float, de: float, dd: float, count_reset: bool) -> None:
+        for v, name in ((dn, "dn"), (de, "de"), (dd, "dd")):
+            if not math.isfinite(v):
+                raise ValueError(f"jump_estimate: {name} must be finite, got {v!r}")
+        self.jump[0] += dn
+        self.jump[1] += de
+        self.jump[2] += dd
+        if count_reset:
+            if dn != 0.0 or de != 0.0:
+                self.xy_reset_counter = (self.xy_reset_counter + 1) % 256
+                self.delta_xy = (dn, de)
+            if dd != 0.0:
+                self.z_reset_counter = (self.z_reset_counter + 1) % 256
+                self.delta_z = dd
