@@ -15,6 +15,7 @@ import numpy as np
 from daemon.flightlog.reader import FlightLog
 
 AXES = ("north", "east", "down")
+ACC_VIEW_LIMIT = 30.0  # m/s^2: beyond this an acceleration is a marker, not something flown
 
 
 class PlotUnavailable(RuntimeError):
@@ -47,6 +48,19 @@ def body_z_ned(q: np.ndarray) -> np.ndarray:
     """(n, 4) quaternions w x y z -> (n, 3) the body z axis (FRD down) expressed in NED."""
     w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+
+
+def _clip_ylim(ax: Any, limit: float, *series: np.ndarray) -> None:
+    """Scale the view to the values within +-limit when some are beyond it: the law's
+    "stay on the ground" acceleration setpoint (100 m/s^2) would flatten the flight."""
+    data = np.concatenate([np.asarray(x, dtype=float).ravel() for x in series])
+    data = data[np.isfinite(data)]
+    inside = data[np.abs(data) <= limit]
+    if inside.size and inside.size < data.size:
+        lo, hi = float(inside.min()), float(inside.max())
+        pad = 0.1 * max(hi - lo, 0.5)
+        ax.set_ylim(lo - pad, hi + pad)
+        ax.text(0.01, 0.97, "off-scale values not shown", transform=ax.transAxes, fontsize=6, va="top", color="0.4")
 
 
 def _mark_events(ax: Any, flight: FlightLog, t0_us: int, legend: bool = False) -> None:
@@ -88,6 +102,7 @@ def plot_flight(flight: FlightLog, out: str | os.PathLike) -> str:
         pair(grid[0][i], tv, vs["pos_ned"][:, i], to, co["pos_sp_ned"][:, i], f"pos {name}", "m")
         pair(grid[1][i], tv, vs["vel_ned"][:, i], to, co["vel_sp_ned"][:, i], f"vel {name}", "m/s")
         pair(grid[2][i], tv, vs["acc_ned"][:, i], to, co["acc_sp_ned"][:, i], f"acc {name}", "m/s²")
+        _clip_ylim(grid[2][i], ACC_VIEW_LIMIT, vs["acc_ned"][:, i], co["acc_sp_ned"][:, i])
     att = np.degrees(euler_from_q(np.asarray(vs["q_ned_frd"], dtype=float)))
     att_sp = np.degrees(np.stack([co["roll_rad"], co["pitch_rad"], co["yaw_rad"]], axis=1)) if len(co) else np.zeros((0, 3))
     for i, name in enumerate(("roll", "pitch", "yaw")):
@@ -101,6 +116,7 @@ def plot_flight(flight: FlightLog, out: str | os.PathLike) -> str:
         ax.plot(to, co["term_p"][:, i], lw=0.9, label="P")
         ax.plot(to, co["term_i"][:, i], lw=0.9, label="I")
         ax.plot(to, co["term_d"][:, i], lw=0.9, label="D")
+        _clip_ylim(ax, ACC_VIEW_LIMIT, co["term_p"][:, i], co["term_i"][:, i], co["term_d"][:, i])
         ax.set_ylabel(f"PID {name} [m/s²]")
         ax.grid(True, alpha=0.3)
         ax = grid[5][i]

@@ -117,7 +117,7 @@ def script(i: int, t: float) -> ControlInput:
     if i < 160:
         return ControlInput(Mode.AUTO, auto=WAYPOINTS)
     if i < 200:
-        return ControlInput(Mode.AUTO, auto=Follow(np.array([t, 0.0, -3.0]), np.array([1.0, 0.0, 0.0]),
+        return ControlInput(Mode.AUTO, auto=Follow(np.array([0.5 * (t - 1000.0), 0.0, -3.0]), np.array([1.0, 0.0, 0.0]),
                                                    np.array([-2.0, 0.0, 0.0])))
     return ControlInput(Mode.AUTO, auto=LAND)
 
@@ -127,44 +127,82 @@ LAND = Land()
 WAYPOINTS = Waypoints(((1.0, 1.0, -3.0, math.nan), (4.0, -1.0, -4.0, 0.5), (0.0, 0.0, -3.0, math.nan)), 2.0, 0.5)
 
 
+# ticks at which fly() makes things happen
+AT = {"estimator_reset": 100, "gains": 130, "failsafe": 150, "controller_reset": 170}
+
+
+def script_real(i: int, t: float) -> ControlInput:
+    """The pilot for the real law: its takeoff needs spool-up + ramp (~7 s at 50 Hz)."""
+    if i < 450:
+        return ControlInput(Mode.AUTO, auto=TAKEOFF)
+    return script(40 + (i - 450) // 2, t)  # then every phase of script(), twice as long
+
+
+AT_REAL = {"estimator_reset": 560, "gains": 620, "failsafe": 700, "controller_reset": 790}
+
+
+def body_z(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
+
 def fly(recorder: FlightRecorder, factory: Callable[[ControlParams], Any], params: ControlParams,
-        n: int = 240, dt: float = 0.02, changed: ControlParams | None = None) -> list[ControlOutput]:
-    """Fly n ticks closed loop (point mass) while recording; returns the outputs flown."""
+        n: int = 240, dt: float = 0.02, changed: ControlParams | None = None,
+        vehicle: str = "acc", script_fn: Callable[[int, float], ControlInput] | None = None,
+        at: dict[str, int] | None = None) -> list[ControlOutput]:
+    """Fly n ticks closed loop while recording; returns the outputs flown.
+
+    vehicle "acc": a point mass doing the acceleration setpoint (for ToyController);
+    "attitude": a point mass under the commanded attitude and collective thrust (hover
+    thrust = params.hover_thrust), gravity, drag and a ground at z = 0 (for the real law).
+    """
+    script_fn = script_fn or script
+    at = {**AT, **(at or {})}
     ctrl = factory(params)
     recorder.start_flight(params, {"profile": "test", "vehicle": "pointmass"})
     pos, vel = np.zeros(3), np.zeros(3)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
     xy_reset = 0
     outs = []
     t0 = 1000.0
     for i in range(n):
         t = t0 + i * dt
-        if i == 100:  # estimator reset: the estimate jumps, the counter changes
+        if i == at["estimator_reset"]:  # estimator reset: the estimate jumps, the counter changes
             pos = pos + np.array([0.5, -0.3, 0.0])
             xy_reset += 1
-        if i == 130 and changed is not None:
+        if i == at["gains"] and changed is not None:
             ctrl.set_params(changed)
             recorder.params_changed(t, changed)
-        if i == 170:
+        if i == at["controller_reset"]:
             ctrl.reset()
             recorder.controller_reset(t)
-        state = VehicleState(t_s=t - 0.004, pos_ned=pos.copy(), vel_ned=vel.copy(),
-                             q_ned_frd=np.array([1.0, 0.0, 0.0, 0.0]), yaw_rad=0.0, armed=i >= 5,
-                             xy_reset_counter=xy_reset, acc_ned=np.array([0.0, 0.0, math.nan]))
-        inp = script(i, t)
+        w, x, y, z = q
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        state = VehicleState(t_s=t - 0.004, pos_ned=pos.copy(), vel_ned=vel.copy(), q_ned_frd=q.copy(),
+                             yaw_rad=yaw, armed=i >= 5, xy_reset_counter=xy_reset,
+                             acc_ned=np.array([0.0, 0.0, math.nan]))
+        inp = script_fn(i, t)
         jitter = 0.001 * (i % 3)
         out = ctrl.update(state, inp, dt + jitter)
         outs.append(out)
         recorder.record_tick(t, state, inp, dt + jitter, out,
                              TickTiming(jitter_s=jitter, state_age_s=0.004, compute_s=0.0003,
                                         pos_arrival_s=t - 0.003, att_arrival_s=t - 0.001),
-                             vehicle_mode="OFFBOARD" if i < 150 else "HOLD")
-        if i == 150:
+                             vehicle_mode="OFFBOARD" if i < at["failsafe"] else "HOLD")
+        if i == at["failsafe"]:
             recorder.event("failsafe", t, reason="position_stale", age_s=0.41)
             recorder.event("supervisor", t, state="hold", prev="engaged", reason="position_stale")
-        # point mass: the acceleration setpoint is what the vehicle does (with some drag)
-        acc = out.acc_sp_ned - 0.3 * vel if i >= 5 else np.zeros(3)
+        if vehicle == "acc":
+            acc = out.acc_sp_ned - 0.3 * vel if i >= 5 else np.zeros(3)
+        else:
+            q = np.array(out.q_ned_frd, dtype=float)
+            thrust = out.thrust if i >= 5 else 0.0
+            acc = -body_z(q) * thrust / params.hover_thrust * G + np.array([0.0, 0.0, G]) - 0.3 * vel
         vel = vel + acc * dt
         pos = pos + vel * dt
+        if pos[2] > 0.0:  # the ground
+            pos[2] = 0.0
+            vel = np.where(np.arange(3) == 2, min(vel[2], 0.0), vel * 0.5)
     recorder.end_flight()
     assert recorder.wait_idle(10.0)
     return outs

@@ -289,3 +289,30 @@ def test_without_standby_logging_ticks_outside_a_flight_are_not_written(tmp_path
         _tick(rec, i)
     rec.close()
     assert list(tmp_path.glob("*.ulg")) == []
+
+
+def test_input_components_are_numbered_by_object_and_value():
+    from daemon.control.types import ControlInput, Mode, OffboardSetpoint, Takeoff
+    from daemon.flightlog.schema import CONTROL_INPUT, InputEncoder
+
+    enc = InputEncoder()
+
+    def seqs(inp):
+        row, _ = enc.encode(0, 0, 0.02, inp)
+        idx, out = 0, {}  # the row is flat (arrays expanded): find the fields by counting
+        for f in CONTROL_INPUT.fields:
+            out[f.name] = row[idx]
+            idx += f.count
+        return out["auto_seq"], out["offboard_seq"]
+
+    t1 = Takeoff(3.0)
+    a1, _ = seqs(ControlInput(Mode.AUTO, auto=t1))
+    assert seqs(ControlInput(Mode.AUTO, auto=t1))[0] == a1  # same object: same task
+    a2, _ = seqs(ControlInput(Mode.AUTO, auto=Takeoff(3.0)))
+    assert a2 != a1  # a new (equal) object: a new task, as the service gave it
+    sp = OffboardSetpoint(pos_ned=np.array([1.0, 2.0, -3.0]))
+    _, o1 = seqs(ControlInput(Mode.OFFBOARD, offboard=sp))
+    assert seqs(ControlInput(Mode.OFFBOARD, offboard=sp))[1] == o1
+    sp.pos_ned[0] = 5.0  # mutated in place: its values changed, so it is a new setpoint
+    assert seqs(ControlInput(Mode.OFFBOARD, offboard=sp))[1] != o1
+    assert seqs(ControlInput(Mode.MANUAL)) == (0, 0)  # None = 0

@@ -1,0 +1,122 @@
+"""Replay: the flown gains reproduce the flown output exactly; other gains show differences;
+the check fails when something the law depends on is not replayed."""
+
+from __future__ import annotations
+
+import dataclasses
+import struct
+
+import numpy as np
+import pytest
+
+from daemon.control.params import ControlParams
+from daemon.flightlog import schema
+from daemon.flightlog.reader import load_flight
+from daemon.flightlog.recorder import FlightRecorder
+from daemon.flightlog.replay import replay, summary
+from flightlog_helpers import AT_REAL, ToyController, fly, script_real
+
+N = 240
+N_REAL = 800
+
+
+def test_replay_with_flown_gains_is_identical(flown_log):
+    result = replay(load_flight(flown_log), controller_factory=ToyController)
+    assert result.n_compared == N and result.same_params
+    assert result.identical, summary(result)
+    assert all(d.max_abs == 0.0 for d in result.diffs)  # bit for bit, in fact
+    assert "determinism check passed" in summary(result)
+
+
+def _real_log(tmp_path):
+    from daemon.control.controller import PositionController
+
+    rec = FlightRecorder(tmp_path / "real")
+    params = ControlParams()
+    outs = fly(rec, PositionController, params, n=N_REAL, vehicle="attitude", script_fn=script_real, at=AT_REAL,
+               changed=dataclasses.replace(params, xy_vel_p_acc=2.2, hover_thrust=0.45))
+    assert rec.close()
+    (path,) = (tmp_path / "real").glob("*.ulg")
+    return path, outs
+
+
+def test_real_position_controller_flight_replays_exactly(tmp_path):
+    path, outs = _real_log(tmp_path)
+    flight = load_flight(path)
+    vs = flight.topic("vehicle_state")
+    assert vs["pos_ned"][:, 2].min() < -1.0  # it really took off: a closed loop, not a flat line
+    assert len({o.takeoff_state for o in outs}) >= 3
+    result = replay(flight)  # the default: daemon.control.controller.PositionController
+    assert result.n_compared == N_REAL
+    assert result.identical, summary(result)
+
+
+def test_replay_with_changed_gains_reports_differences(flown_log):
+    flight = load_flight(flown_log)
+    other = dataclasses.replace(ControlParams(), xy_p=1.6)
+    result = replay(flight, other, controller_factory=ToyController)
+    assert not result.same_params and not result.identical
+    by_name = {d.name: d for d in result.diffs}
+    assert by_name["vel_sp_ned"].n_differ > 0 and by_name["vel_sp_ned"].max_abs > 0.01
+    assert by_name["hover_thrust"].n_differ == 0  # not affected by MPC_XY_P in the toy law
+    assert ("MPC_XY_P", pytest.approx(0.95), pytest.approx(1.6)) == result.param_diffs[0]
+    text = summary(result, "profile other")
+    assert "MPC_XY_P" in text and "vel_sp_ned" in text and "open loop" in text
+    assert "unchanged: " in text and "hover_thrust" in text.split("unchanged: ")[1]
+
+
+def test_replay_with_the_flown_gains_given_as_a_profile_is_a_determinism_check(flown_log):
+    result = replay(load_flight(flown_log), ControlParams(), controller_factory=ToyController)
+    assert result.same_params and result.identical
+
+
+class NoSetParams(ToyController):
+    def set_params(self, params):
+        pass
+
+
+class NoReset(ToyController):
+    def reset(self):  # only the one in __init__
+        if not hasattr(self, "integ"):
+            super().reset()
+
+
+@pytest.mark.parametrize("factory", [NoSetParams, NoReset], ids=["gain-change-ignored", "reset-ignored"])
+def test_determinism_check_fails_when_the_replay_misses_something(flown_log, factory):
+    result = replay(load_flight(flown_log), controller_factory=factory)
+    assert not result.identical
+    first = min(d.first_seq for d in result.diffs if d.first_seq is not None)
+    assert first == (130 if factory is NoSetParams else 170)
+    assert "determinism check FAILED" in summary(result)
+
+
+def tamper_output(path, seq: int, field: str = "thrust", delta: float = 1e-3) -> None:
+    """Change one logged output value in place (the file stays a valid ULog)."""
+    before = float(load_flight(path).topic("control_output")[field][seq])
+    data = bytearray(path.read_bytes())
+    fmt = schema.CONTROL_OUTPUT
+    msg_id = [f.name for f in schema.TOPICS].index(fmt.name)
+    head = struct.pack("<HBH", 2 + fmt.size, ord("D"), msg_id)
+    off = -1
+    for _ in range(seq + 1):
+        off = data.index(head, off + 1)
+    flat = list(fmt.struct.unpack_from(data, off + 5))
+    k = 0  # index of `field` in the flat tuple of packed values
+    for f in fmt.fields:
+        if f.name == field:
+            break
+        k += f.count
+    flat[k] += delta
+    fmt.struct.pack_into(data, off + 5, *flat)
+    path.write_bytes(bytes(data))
+    assert float(load_flight(path).topic("control_output")[field][seq]) == pytest.approx(before + delta)
+
+
+def test_a_tampered_output_fails_the_check_at_that_tick(flown_log):
+    tamper_output(flown_log, 77)
+    result = replay(load_flight(flown_log), controller_factory=ToyController)
+    d = {x.name: x for x in result.diffs}["thrust"]
+    assert not result.identical and d.n_differ == 1 and d.first_seq == 77
+    assert d.max_abs == pytest.approx(1e-3)
+    assert all(x.n_differ == 0 for x in result.diffs if x.name != "thrust")
+    assert np.isfinite(result.replayed["thrust"]).all()
