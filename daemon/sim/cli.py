@@ -105,7 +105,11 @@ def build(args: argparse.Namespace, log: Any) -> tuple[Any, dict[str, int]]:
         from daemon.sim.physics import Wind
 
         wind = Wind(mean_ned=args.wind[:3], gust_m_s=args.wind[3])
-    quad = SimQuad(model, seed=args.seed, wind=wind)
+    from daemon.sim.estimator import EstimatorConfig
+
+    # --instant: the estimate is valid from the first step too (PX4's 1.7 s otherwise)
+    estimator = EstimatorConfig(instant=True) if args.instant else None
+    quad = SimQuad(model, seed=args.seed, wind=wind, estimator=estimator)
     boot = Boot.instant() if args.instant else Boot()
     ap = Autopilot(quad, params, boot, random.Random(args.seed + 7919), log=log)
     for name, value in assignments:

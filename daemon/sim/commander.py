@@ -173,6 +173,7 @@ class OffboardSetpoint:
     vel_ned: np.ndarray | None = None
     acc_ned: np.ndarray | None = None
     yaw_rad: float = math.nan
+    yaw_rate_rad_s: float = math.nan
 
 
 @dataclass
@@ -191,8 +192,10 @@ class Boot:
 class Commander:
     def __init__(self, quad: Any, params: ParamStore, rc: VirtualRc, boot: Boot,
                  log: Callable[..., None] | None = None,
-                 statustext: Callable[[int, str], None] | None = None) -> None:
+                 statustext: Callable[[int, str], None] | None = None,
+                 truth: Callable[[], Any] | None = None) -> None:
         self.quad = quad
+        self._truth = truth or (lambda: quad.truth)
         self.params = params
         self.rc = rc
         self.boot = boot
@@ -506,12 +509,15 @@ class Commander:
     def _fly_setpoint(self) -> None:
         sp = self.sp
         assert sp is not None
-        if sp.kind == "attitude":
-            self.quad.fly_attitude(sp.q_ned_frd, sp.thrust, sp.body_rates)
-            self.flying = "offboard_attitude"
-        else:
-            self.quad.fly_position(sp.pos_ned, sp.vel_ned, sp.acc_ned, sp.yaw_rad)
-            self.flying = "offboard_position"
+        try:
+            if sp.kind == "attitude":
+                self.quad.fly_attitude(sp.q_ned_frd, sp.thrust, sp.body_rates)
+                self.flying = "offboard_attitude"
+            else:
+                self.quad.fly_position(sp.pos_ned, sp.vel_ned, sp.acc_ned, sp.yaw_rad, sp.yaw_rate_rad_s)
+                self.flying = "offboard_position"
+        except ValueError as exc:  # a setpoint the vehicle cannot fly: dropped, like PX4
+            self._log("setpoint_rejected", error=str(exc))
 
     def _check_takeoff_done(self, t_s: float) -> None:
         # PX4 navigator: the takeoff item is reached within NAV_MC_ALT_RAD of its altitude; the
@@ -529,10 +535,10 @@ class Commander:
         try:
             return bool(self.quad.landed)
         except AttributeError:
-            return bool(self.quad.truth.on_ground)
+            return bool(self._truth().on_ground)
 
     def truth_crashed(self) -> bool:
-        return bool(getattr(self.quad.truth, "crashed", False))
+        return bool(getattr(self._truth(), "crashed", False))
 
     def _update_landed(self, t_s: float) -> None:
         landed = self._landed()

@@ -212,7 +212,6 @@ class ControlHandler:
             set_wind(q, (n, e, d), gust)
         elif fault == "battery_kill":
             q.kill_battery()
-            ap.battery_killed = True
         elif fault == "motor_fail":
             m = _num(req, "motor", None, 0, 3)
             if not float(m).is_integer():

@@ -113,20 +113,23 @@ def _first(obj: Any, names: tuple[str, ...], default: Any) -> Any:
 
 
 def estimate_of(quad: Any) -> Est:
-    truth = quad.truth
     e = getattr(quad, "estimate", None)
-    if e is None:
-        e = truth
-    pos = np.asarray(_first(e, ("pos_ned",), truth.pos_ned), dtype=float)
-    vel = np.asarray(_first(e, ("vel_ned",), truth.vel_ned), dtype=float)
-    q = np.asarray(_first(e, ("q_ned_frd",), truth.q_ned_frd), dtype=float)
-    omega = np.asarray(_first(e, ("omega_frd",), truth.omega_frd), dtype=float)
-    t_s = float(_first(e, ("t_s", "timestamp_s", "time_s"), truth.t_s))
-    valid = bool(_first(e, ("pos_valid", "valid", "xy_valid"), True))
+    if e is None or not hasattr(e, "pos_ned"):
+        e = quad.truth  # a vehicle without an estimator publishes its truth
+    omega = getattr(e, "omega_frd", None)
+    if omega is None:
+        omega = quad.truth.omega_frd
     reset = int(_first(e, ("reset_counter",), 0))
-    xy_reset = int(_first(e, ("xy_reset_counter",), reset))
-    z_reset = int(_first(e, ("z_reset_counter",), reset))
-    return Est(t_s, pos, vel, q, omega, valid, xy_reset, z_reset)
+    return Est(
+        t_s=float(_first(e, ("t_s", "timestamp_s"), 0.0)),
+        pos_ned=np.asarray(e.pos_ned, dtype=float),
+        vel_ned=np.asarray(e.vel_ned, dtype=float),
+        q_ned_frd=np.asarray(e.q_ned_frd, dtype=float),
+        omega_frd=np.asarray(omega, dtype=float),
+        pos_valid=bool(_first(e, ("pos_valid", "valid", "xy_valid"), True)),
+        xy_reset_counter=int(_first(e, ("xy_reset_counter",), reset)),
+        z_reset_counter=int(_first(e, ("z_reset_counter",), reset)),
+    )
 
 
 def quat_to_euler(q: np.ndarray) -> tuple[float, float, float]:
@@ -164,6 +167,7 @@ class Vehicle(Protocol):
     battery_voltage_v: float
 
     def est(self) -> Est: ...
+    def tr(self) -> Any: ...  # the quad's truth, once per step
     def statustext(self, severity: int, text: str) -> None: ...
     def all_links(self) -> list["MavlinkLink"]: ...
 
@@ -467,14 +471,14 @@ def build(v: Vehicle, link: MavlinkLink, name: str) -> Any | None:
     if name == "VFR_HUD":
         vel = e.vel_ned
         _, _, yaw = quat_to_euler(e.q_ned_frd)
-        thrust = float(getattr(v.quad.truth, "thrust", 0.0) or 0.0)
+        thrust = float(getattr(v.tr(), "thrust", 0.0) or 0.0)
         return mav.vfr_hud_encode(0.0, float(math.hypot(vel[0], vel[1])),
                                   int(round(math.degrees(yaw) % 360.0)) % 360,
                                   int(round(100 * thrust)), v.ref_alt_m - float(e.pos_ned[2]), -float(vel[2]))
     if name == "GPS_RAW_INT":
         if t < c.boot.local_position_s:
             return None
-        tr = v.quad.truth
+        tr = v.tr()
         lat, lon, alt = _lat_lon_alt(v, tr.pos_ned)
         vel = tr.vel_ned
         fix = 3 if c.position_valid(t) else 0
@@ -490,7 +494,7 @@ def build(v: Vehicle, link: MavlinkLink, name: str) -> Any | None:
         ch = [ch[i] if i < n else 65535 for i in range(18)]
         return mav.rc_channels_encode(ms, n, *ch, 255)
     if name == "HIGHRES_IMU":
-        tr = v.quad.truth
+        tr = v.tr()
         acc_ned = np.asarray(getattr(tr, "acc_ned", np.zeros(3)), dtype=float)
         f_body = quat_rotate_inv(np.asarray(tr.q_ned_frd, dtype=float), acc_ned - np.array([0.0, 0.0, GRAVITY]))
         w = np.asarray(tr.omega_frd, dtype=float)
@@ -583,13 +587,19 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
                 return  # PX4 drops a setpoint with an invalid quaternion
             q = q / n
         thrust = None if mask & 64 else float(msg.thrust)
-        if thrust is None and c.sp is not None and c.sp.kind == "attitude":
-            thrust = c.sp.thrust  # thrust ignored: keep flying the previous one
+        if thrust is not None:
+            if not math.isfinite(thrust):
+                return
+            thrust = min(1.0, max(0.0, thrust))  # PX4 clamps the normalised thrust
+        if thrust is None:  # thrust ignored: keep flying the previous one
+            thrust = c.sp.thrust if c.sp is not None and c.sp.kind == "attitude" and c.sp.thrust is not None else 0.0
         rates = None
-        if mask & 7 != 7:
-            rates = np.array([math.nan if mask & 1 else msg.body_roll_rate,
-                              math.nan if mask & 2 else msg.body_pitch_rate,
-                              math.nan if mask & 4 else msg.body_yaw_rate], dtype=float)
+        if mask & 7 != 7:  # some body rate given (an ignored axis flies 0 rate / no feed-forward)
+            rates = np.array([0.0 if mask & 1 else msg.body_roll_rate,
+                              0.0 if mask & 2 else msg.body_pitch_rate,
+                              0.0 if mask & 4 else msg.body_yaw_rate], dtype=float)
+            if not np.all(np.isfinite(rates)):
+                return
         if q is None and rates is None:
             return
         c.offboard_setpoint(t, OffboardSetpoint("attitude", t, q_ned_frd=q, thrust=thrust, body_rates=rates))
@@ -610,7 +620,11 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
         vel = vec(8, msg.vx, msg.vy, msg.vz)
         acc = vec(64, msg.afx, msg.afy, msg.afz)
         yaw = nan if m & 1024 else float(msg.yaw)
-        c.offboard_setpoint(t, OffboardSetpoint("position", t, pos_ned=pos, vel_ned=vel, acc_ned=acc, yaw_rad=yaw))
+        yaw_rate = nan if m & 2048 else float(msg.yaw_rate)
+        if any(math.isinf(x) for x in (*pos, *vel, *acc, yaw, yaw_rate)):
+            return  # PX4 drops a setpoint with infinities
+        c.offboard_setpoint(t, OffboardSetpoint("position", t, pos_ned=pos, vel_ned=vel, acc_ned=acc,
+                                                yaw_rad=yaw, yaw_rate_rad_s=yaw_rate))
     elif name == "PARAM_REQUEST_LIST":
         if _for_us(msg):
             link.param_queue = list(range(len(v.params)))

@@ -47,12 +47,15 @@ class Autopilot:
         self.log = log or (lambda event, **kw: None)
         self.rc = VirtualRc()
         self.links: dict[str, ml.MavlinkLink] = {}
-        self.commander = Commander(quad, params, self.rc, boot, log=self.log, statustext=self.statustext)
+        self._step = 0
+        self._tr_cache: tuple[int, Any] | None = None
+        self.commander = Commander(quad, params, self.rc, boot, log=self.log, statustext=self.statustext,
+                                   truth=self.tr)
         self.ref_lat_deg = 47.397743  # SIH_LOC_LAT0/LON0/H0 at full precision (meta.json)
         self.ref_lon_deg = 8.545594
         self.ref_alt_m = 489.4
-        self.battery_killed = False
         self._est_cache: tuple[int, ml.Est] | None = None
+        self._tr_cache: tuple[int, Any] | None = None
         self._step = 0
         self._manual_control_t: float | None = None
         self.dt_s = float(getattr(quad, "dt_s", 0.004))
@@ -68,22 +71,22 @@ class Autopilot:
             self._est_cache = (self._step, ml.estimate_of(self.quad))
         return self._est_cache[1]
 
+    def tr(self) -> Any:
+        if self._tr_cache is None or self._tr_cache[0] != self._step:
+            self._tr_cache = (self._step, self.quad.truth)
+        return self._tr_cache[1]
+
     @property
     def battery_remaining(self) -> float:
-        if self.battery_killed:
-            return 0.0
-        b = getattr(self.quad.truth, "battery", None)
-        if b is None:
-            b = getattr(self.quad, "battery", None)
-        try:
-            return max(0.0, min(1.0, float(b)))
-        except (TypeError, ValueError):
-            return 1.0
+        b = getattr(self.tr(), "battery_remaining", 1.0)
+        return max(0.0, min(1.0, float(b)))
 
     @property
     def battery_voltage_v(self) -> float:
-        # 4S LiPo between PX4's BAT1_V_EMPTY 3.6 and BAT1_V_CHARGED 4.05 per cell
-        return 4 * (3.6 + 0.45 * self.battery_remaining)
+        v = getattr(self.tr(), "battery_voltage_v", None)
+        if v is not None:
+            return float(v)
+        return 4 * (3.6 + 0.45 * self.battery_remaining)  # 4S between BAT1_V_EMPTY and V_CHARGED
 
     def statustext(self, severity: int, text: str) -> None:
         self.log("statustext", severity=severity, text=text)
@@ -109,17 +112,22 @@ class Autopilot:
         t = self.t_s
         for lk in self.links.values():
             for msg in lk.receive():
-                ml.handle(self, lk, msg)
+                try:
+                    ml.handle(self, lk, msg)
+                except (ValueError, TypeError, AttributeError) as exc:
+                    # one malformed message must not stop the vehicle; PX4 drops it too
+                    self.log("message_dropped", link=lk.name, msg=msg.get_type(), error=str(exc))
         c = self.commander
         if self._manual_control_t is not None and t - self._manual_control_t > self.params.f("COM_RC_LOSS_T"):
             self.rc.lost = True
         e = self.est()
         c.estimate_ok = bool(e.pos_valid) and all(math.isfinite(float(x)) for x in e.pos_ned)
-        c.battery_dead = self.battery_remaining <= 0.0
+        # PX4 COM_LOW_BAT_ACT 3: land at the emergency level (BAT_EMERGEN_THR)
+        c.battery_dead = self.battery_remaining <= self.params.f("BAT_EMERGEN_THR")
         c.ensure_home(t)
-        if c.battery_dead and c.armed and c.failsafe is None:
-            c._event(t, "failsafe", reason="battery", action="land")
-            self.statustext(2, "Failsafe activated: battery empty")
+        if c.battery_dead and c.armed and c.failsafe is None and self.params.i("COM_LOW_BAT_ACT") in (2, 3):
+            c._event(t, "failsafe", reason="battery", action="land", remaining=round(self.battery_remaining, 3))
+            self.statustext(2, "Failsafe activated: battery emergency, landing")
             c._enter_failsafe(t, "battery", "land")
         c.update(t)
         self.quad.step()
@@ -142,7 +150,7 @@ class Autopilot:
 
     # -- ground truth ------------------------------------------------------------------------
     def truth(self) -> dict[str, Any]:
-        tr = self.quad.truth
+        tr = self.tr()
         c = self.commander
         e = self.est()
         q = [float(x) for x in tr.q_ned_frd]
@@ -159,6 +167,7 @@ class Autopilot:
             "motors": _list(getattr(tr, "motors", ())),
             "on_ground": bool(getattr(tr, "on_ground", False)),
             "crashed": bool(getattr(tr, "crashed", False)),
+            "crash_reason": str(getattr(tr, "crash_reason", "")),
             "time_in_air_s": float(getattr(tr, "time_in_air_s", 0.0)),
             "landed": bool(c._landed()),
             "armed": c.armed,
