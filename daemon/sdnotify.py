@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 from collections.abc import Mapping
 
 
@@ -77,7 +78,7 @@ def reloading(*, env: Mapping[str, str] | None = None) -> bool:
 
 
 def time_monotonic_usec() -> int:
-    return int(os.clock_gettime(os.CLOCK_MONOTONIC) * 1_000_000)
+    return time.clock_gettime_ns(time.CLOCK_MONOTONIC) // 1000  # the clock systemd compares with
 
 
 def watchdog_usec(env: Mapping[str, str] | None = None) -> int | None:
