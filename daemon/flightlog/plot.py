@@ -63,12 +63,15 @@ def _clip_ylim(ax: Any, limit: float, *series: np.ndarray) -> None:
         ax.text(0.01, 0.97, "off-scale values not shown", transform=ax.transAxes, fontsize=6, va="top", color="0.4")
 
 
-def _mark_events(ax: Any, flight: FlightLog, t0_us: int, legend: bool = False) -> None:
+def _mark_events(ax: Any, flight: FlightLog, t0_us: int, legend: bool = False, label: bool = False) -> None:
     for ev in flight.events:
         t = (ev.t_us - t0_us) / 1e6
         if ev.kind.startswith("failsafe"):
             ax.axvline(t, color="red", lw=1.2, alpha=0.8, label="failsafe" if legend else None)
             legend = False
+            if label:
+                ax.text(t, 1.0, " " + ev.fields.get("reason", ev.kind), transform=ax.get_xaxis_transform(),
+                        rotation=90, va="top", ha="left", fontsize=6, color="red")
         elif ev.kind in ("supervisor", "vehicle_mode", "mode", "params_changed"):
             ax.axvline(t, color="0.5", lw=0.8, ls=":", alpha=0.8)
 
@@ -152,7 +155,7 @@ def plot_flight(flight: FlightLog, out: str | os.PathLike) -> str:
 
     for r, row in enumerate(grid):
         for c, ax in enumerate(row):
-            _mark_events(ax, flight, t0, legend=(r == 0 and c == 0))
+            _mark_events(ax, flight, t0, legend=(r == 0 and c == 0), label=(r == 0))
     grid[0][0].legend(loc="upper right", fontsize=7)
     grid[4][0].legend(loc="upper right", fontsize=7)
     for ax in grid[-1]:

@@ -31,6 +31,8 @@ def main(args: argparse.Namespace) -> int:
         flight = load_flight(args.log, allow_truncated=args.allow_truncated)
     except FlightLogError as exc:
         print(f"offboardd plot: {exc}", file=sys.stderr)
+        if exc.truncated:
+            print("  (cut short, e.g. by a crash or a full disk: --allow-truncated uses what it holds)", file=sys.stderr)
         return exitcodes.DATAERR
     from daemon.flightlog.plot import PlotUnavailable, plot_flight
 

@@ -30,7 +30,8 @@ writing fails (disk full, I/O error) that is reported once per flight with struc
 
 Files: ``offboardd-YYYYmmdd-HHMMSS-NNN[-standby].ulg`` in ``directory``. Before a file is
 opened, and while it grows, the oldest of these files are deleted so that at most
-``max_files`` remain and their total size stays under ``max_total_bytes``. A file that alone
+``max_files`` remain (0 = no limit) and their total size stays under ``max_total_bytes``
+(None = no limit). A file that alone
 exceeds ``max_total_bytes`` stops growing (``flight_log_size_limit``).
 
 With ``log_standby=True`` ticks recorded outside a flight go to a ``-standby`` file (opened
@@ -108,20 +109,20 @@ class FlightRecorder:
         directory: str | os.PathLike,
         *,
         max_files: int = 50,
-        max_total_bytes: int = 2_000_000_000,
+        max_total_bytes: int | None = 2_000_000_000,
         log_standby: bool = False,
         queue_max: int = 2000,
         opener: Callable[[Path], BinaryIO] | None = None,
         log: Any = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        if max_files < 1:
-            raise ValueError(f"max_files must be >= 1, got {max_files}")
-        if max_total_bytes < 4096:
-            raise ValueError(f"max_total_bytes must be >= 4096, got {max_total_bytes}")
+        if max_files < 0:
+            raise ValueError(f"max_files must be >= 0 (0 = no limit), got {max_files}")
+        if max_total_bytes is not None and max_total_bytes < 4096:
+            raise ValueError(f"max_total_bytes must be >= 4096 or None (no limit), got {max_total_bytes}")
         self.directory = Path(directory)
-        self.max_files = max_files
-        self.max_total_bytes = max_total_bytes
+        self.max_files = max_files or 1 << 62  # 0 = keep all (config log.flight_log_keep: 0)
+        self.max_total_bytes = max_total_bytes if max_total_bytes is not None else 1 << 62
         self.log_standby = log_standby
         self._queue_max = queue_max
         self._open = opener or (lambda p: open(p, "xb", buffering=256 * 1024))
@@ -344,7 +345,10 @@ class FlightRecorder:
         parts.append(ulog.info("takeoff_state_names", ",".join(self._outputs.takeoff_states)))
         for key, value in self._meta.items():
             v = value if isinstance(value, (int, float, str)) and not isinstance(value, bool) else str(value)
-            parts.append(ulog.info(str(key), v))
+            name = re.sub(r"\W", "_", str(key)) or "meta"
+            if name[0].isdigit():
+                name = "_" + name
+            parts.append(ulog.info(name[:200], v))
         if self._params is not None:
             parts.append(ulog.info(schema.PARAMS_INFO_KEY, schema.params_json(self._params, 0)))
             parts.extend(ulog.parameter(n, float(v)) for n, v in to_px4(self._params).items())

@@ -54,6 +54,8 @@ def main(args: argparse.Namespace) -> int:
         result = replay(flight, params)
     except FlightLogError as exc:
         print(f"offboardd replay: {exc}", file=sys.stderr)
+        if exc.truncated:
+            print("  (cut short, e.g. by a crash or a full disk: --allow-truncated uses what it holds)", file=sys.stderr)
         return exitcodes.DATAERR
     except ValueError as exc:  # e.g. a log without gains and no --profile
         print(f"offboardd replay: {exc}", file=sys.stderr)

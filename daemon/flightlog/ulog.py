@@ -189,7 +189,12 @@ def flag_bits() -> bytes:
 def info(name: str, value: str | int | float, type_name: str | None = None) -> bytes:
     """An 'I' message. type_name defaults to char[] for str, int32_t for int, double for float."""
     if type_name is None:
-        type_name = "char" if isinstance(value, str) else ("int32_t" if isinstance(value, int) else "double")
+        if isinstance(value, str):
+            type_name = "char"
+        elif isinstance(value, int):
+            type_name = "int32_t" if -(2**31) <= value < 2**31 else "int64_t"
+        else:
+            type_name = "double"
     key, data = _info_key_value(type_name, name, value)
     return _msg("I", bytes((len(key),)) + key + data)
 

@@ -316,3 +316,18 @@ def test_input_components_are_numbered_by_object_and_value():
     sp.pos_ned[0] = 5.0  # mutated in place: its values changed, so it is a new setpoint
     assert seqs(ControlInput(Mode.OFFBOARD, offboard=sp))[1] != o1
     assert seqs(ControlInput(Mode.MANUAL)) == (0, 0)  # None = 0
+
+
+def test_metadata_of_any_shape_is_logged_as_info(tmp_path):
+    rec = FlightRecorder(tmp_path)
+    rec.start_flight(ControlParams(), {"vehicle uuid": "abc-1", "boot_us": 2**40, "rate_hz": 50.0, "armed": True,
+                                       "9lives": 9})
+    _tick(rec, 0)
+    rec.end_flight()
+    assert rec.close()
+    (path,) = tmp_path.glob("*.ulg")
+    u = pyulog.ULog(str(path))
+    info = u.msg_info_dict
+    assert info["vehicle_uuid"] == "abc-1" and info["boot_us"] == 2**40 and info["rate_hz"] == 50.0
+    assert info["armed"] == "True" and info["_9lives"] == 9
+    assert load_flight(path).info["boot_us"] == 2**40
