@@ -148,6 +148,7 @@ class SimQuad:
         self.pos_sp: tuple[float, float, float] = (NAN, NAN, NAN)
         self.vel_sp: tuple[float, float, float] = (NAN, NAN, NAN)
         self.acc_sp: tuple[float, float, float] = (NAN, NAN, NAN)
+        self._task_acc_sp: tuple[float, float, float] = (NAN, NAN, NAN)
         self._yaw_sp = 0.0
         self._yaw_hold: float | None = None
         self._target: list[float] = [NAN, NAN, NAN]
@@ -503,7 +504,9 @@ class SimQuad:
         self._yaw_hold = None
         self.auto_done = False
         self._yaw_sp = e.yaw_rad
-        acc0 = self.acc_sp if all(_isfinite(x) for x in self.acc_sp) else (0.0, 0.0, 0.0)
+        # PositionSmoothing restarts from the vehicle's position and velocity and from the
+        # previous task's acceleration setpoint (not the controller's drag-compensating output).
+        acc0 = self._task_acc_sp if all(_isfinite(x) for x in self._task_acc_sp) else (0.0, 0.0, 0.0)
         self.traj.reset(e.pos_ned, e.vel_ned, acc0)
         self._target = [NAN, NAN, NAN]
         self.mode = "position"
@@ -551,7 +554,19 @@ class SimQuad:
         if mode == "descend":
             return (NAN, NAN, NAN), (NAN, NAN, p["MPC_LAND_SPEED"]), (0.0, 0.0, NAN), NAN, NAN
         if mode == "takeoff":
-            self._auto_traj(self._target, (NAN, NAN, NAN), dt, v_up=p["MPC_TKO_SPEED"])
+            # FlightTaskAuto below MPC_LAND_ALT1: climb at most MPC_TKO_SPEED, accelerate at most
+            # MPC_TKO_SPEED / MPC_TKO_RAMP_T (emulating the motor ramp), and keep the
+            # trajectory's altitude at the vehicle's so it cannot run ahead of a slow lift-off.
+            # Before the ramp the trajectory runs free: PX4 starts its take-off ramp once that
+            # setpoint is 0.2 m above the vehicle (_checkTakeoff), ~0.8 s after the command.
+            low = -(e.pos_ned[2] - self.home_ned[2]) < p["MPC_LAND_ALT1"]
+            if low and self.takeoff_state in ("rampup", "flight"):
+                traj.p[2] = e.pos_ned[2]
+            a_up = min(p["MPC_ACC_UP_MAX"], p["MPC_TKO_SPEED"] / max(0.1, p["MPC_TKO_RAMP_T"])) if low else p["MPC_ACC_UP_MAX"]
+            self.traj.update(
+                self._target, (NAN, NAN, NAN), p["MPC_XY_CRUISE"], p["MPC_TKO_SPEED"] if low else p["MPC_Z_V_AUTO_UP"],
+                p["MPC_Z_V_AUTO_DN"], p["MPC_ACC_HOR"], a_up, p["MPC_ACC_DOWN_MAX"], p["MPC_JERK_AUTO"], dt,
+            )
             if e.pos_ned[2] <= self._target[2] + p["NAV_MC_ALT_RAD"] * 0.5:
                 self.auto_done = True
             return tuple(traj.p), tuple(traj.v), tuple(traj.a), NAN, NAN
@@ -654,6 +669,7 @@ class SimQuad:
         self._vel_prev = vel if _isfinite(vel[0]) else None
 
         pos_sp, vel_sp, acc_sp, yaw_sp, yawspeed = self._task_setpoint(e, dt)
+        self._task_acc_sp = acc_sp
         if not _isfinite(vel[0]):
             # No velocity estimate: PX4 cannot run position modes; descend level, open loop.
             self.q_sp = quat_from_euler(0.0, 0.0, self._yaw_sp)
@@ -678,7 +694,6 @@ class SimQuad:
             or (self.mode == "sticks" and self._sticks[3] > 0.5 + self.params["MPC_HOLD_DZ"] / 2.0 + 0.1)
             or (_isfinite(pos_sp[2]) and _isfinite(pos[2]) and pos_sp[2] < pos[2] - 0.2)
             or (_isfinite(vel_sp[2]) and vel_sp[2] < -0.3)
-            or (_isfinite(acc_sp[2]) and acc_sp[2] < -0.3)
         )
         self._update_takeoff(want_takeoff, dt)
         ts = self.takeoff_state
