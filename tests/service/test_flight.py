@@ -1,0 +1,74 @@
+"""Flights through real mavsdk and the built-in simulated vehicle, judged by ground truth.
+
+Margins: the sim's estimate is biased and wanders (like EKF2: ~0.1 m horizontally, up to a few
+tenths vertically), and the daemon flies the estimate, so position checks against absolute
+targets allow 0.3 m; hover is judged by the spread of the true position while holding.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+
+from daemon.service import supervisor as S
+from tests.service.harness import HOLD, daemon_with_sim, dist
+
+pytestmark = pytest.mark.timeout(300)
+
+
+async def _arrive(h, target, sim_timeout_s: float):
+    """Wait until the vehicle is within 0.3 m of target and nearly stopped; return truth."""
+    return await h.wait_truth(lambda t: dist(t["pos_ned"], target) < 0.3 and math.hypot(*t["vel_ned"]) < 0.15, sim_timeout_s)
+
+
+def test_takeoff_hover_goto_waypoints_velocity_expiry_land():
+    async def main():
+        async with daemon_with_sim() as h:
+            g = (await h.truth())["pos_ned"]
+            await h.takeoff(2.0)
+            # hover: spread of the true position over 3 s while the daemon holds
+            await h.sleep_sim(1.0)
+            samples = []
+            for _ in range(15):
+                samples.append((await h.sleep_sim(0.2))["pos_ned"])
+            mean = [sum(p[i] for p in samples) / len(samples) for i in range(3)]
+            spread = max(dist(p, mean) for p in samples)
+            print(f"hover spread {spread:.3f} m, height {g[2] - mean[2]:.2f} m")
+            assert spread < 0.2
+            assert abs((g[2] - mean[2]) - 2.0) < 0.35
+
+            # goto
+            target = (3.0, 1.0, g[2] - 2.5)
+            await h.ok("goto", n=target[0], e=target[1], d=target[2])
+            tr = await _arrive(h, target, 20.0)
+            print("goto error", dist(tr["pos_ned"], target))
+            assert (await h.ok("status"))["setpoint"]["kind"] == "goto"
+
+            # waypoints
+            pts = [[3.0, -1.0, g[2] - 2.0, None], [0.5, 0.0, g[2] - 2.0, None]]
+            await h.ok("waypoints", points=pts)
+            await h.wait_truth(lambda t: dist(t["pos_ned"], pts[0][:3]) < 0.6, 20.0)  # passes the first
+            tr = await _arrive(h, pts[1][:3], 20.0)
+            assert not tr["crashed"]
+
+            # velocity with a time to live: moves, then expires -> failsafe -> PX4 Hold
+            n0 = (await h.truth())["pos_ned"][0]
+            await h.ok("velocity", vn=1.0, ve=0.0, vd=0.0, ttl_s=1.5)
+            tr = await h.wait_truth(lambda t: t["pos_ned"][0] > n0 + 0.5, 5.0)
+            assert tr["mode"] == "OFFBOARD"
+            await h.until_state(lambda a: a.sv.state == S.State.FAILSAFE, 5.0)
+            assert h.app.sv.last_failsafe.reason == "setpoint_expired"
+            tr = await h.wait_truth(lambda t: t["mode"] == HOLD, 3.0)
+            assert not tr["crashed"]
+
+            # re-engage, then land with the daemon's own land task
+            await h.sleep_sim(2.0)
+            await h.ok("engage", mode="OFFBOARD")
+            await h.until_state(lambda a: a.sv.state == S.State.ENGAGED, 6.0)
+            await h.ok("land")
+            tr = await h.wait_truth(lambda t: t["on_ground"] and not t["armed"], 30.0)
+            assert not tr["crashed"]
+            await h.until_state(lambda a: not a.sv.commanding, 5.0)
+    asyncio.run(main())
