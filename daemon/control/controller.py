@@ -131,7 +131,8 @@ class PositionController:
         self._reset_pos_sp = self._reset_alt_sp = self._reset_yaw_sp = True
         self._reset_int_xy = self._reset_int_z = True
         self._pos_hold_engaged = self._alt_hold_engaged = False
-        self._control_vel_enabled_prev = False
+        # True unless the last tick flew MANUAL/ALTCTL in the air: only that entry is bumpless
+        self._control_vel_enabled_prev = True
         self._pos_sp: list[float] = [NAN, NAN, NAN]  # the seed's _pos_sp (held setpoints)
         self._yaw_sp = NAN
         self._vel_sp_prev: Vec3 = (0.0, 0.0, 0.0)
@@ -219,6 +220,7 @@ class PositionController:
             self._pc.reset_integral()
             self._pos_sp = [NAN, NAN, NAN]
             self._pos_hold_engaged = self._alt_hold_engaged = False
+            self._control_vel_enabled_prev = True
         if not armed and self._was_armed:
             self._hte = hte_init(self._p.hover_thrust, self._p.hte_ht_err_init)
         self._was_armed = armed
@@ -432,7 +434,6 @@ class PositionController:
         cx, cy, cz = cm.euler_to_dcm(roll, pitch, self._yaw_sp)
         thrust = throttle_to_thrust(s.throttle, self._pc.hover_thrust, p.thr_min, p.thr_max) if armed else 0.0
         thr = (-cz[0] * thrust, -cz[1] * thrust, -cz[2] * thrust)
-        self._pc.reset_integral()
         return self._finish(t, armed, cx, cy, cz, thr, acc_sp=self._acc_from_thrust(thr), vel_sp=NAN3, pos_sp=NAN3,
                             res=None, yaw_rate=stick_yaw_rate(s, p))
 
@@ -442,6 +443,7 @@ class PositionController:
         ground); the loops do not run and the integrators stay at zero."""
         p = self._p
         self._pc.reset_integral()
+        self._control_vel_enabled_prev = True  # nothing to continue from idle
         self._vel_sp_prev = cm.nan_to_zero(t.vel)
         self._takeoff = takeoff_step(self._takeoff, armed, self._land.landed, False, False, t.dt, p.spoolup_time_s, p.tko_ramp_t_s)
         yaw = t.yaw if _isf(t.yaw) else self._yaw_sp
@@ -494,7 +496,7 @@ class PositionController:
         # --- bumpless entry into velocity control from MANUAL/ALTCTL ------------------------
         if not self._control_vel_enabled_prev and flags.velocity and not on_ground:
             vel_sp = self._seed_bumpless_velocity_entry(vel_sp, vel, vel_dot)
-        self._control_vel_enabled_prev = flags.velocity
+        self._control_vel_enabled_prev = flags.velocity or on_ground
 
         # --- feed-forward: setpoint acceleration + linear drag (OFB_DRAG_XY/Z) --------------
         acc_ff = sp.acc
@@ -630,10 +632,14 @@ class PositionController:
         )
 
     def _acc_from_thrust(self, thr: Vec3) -> Vec3:
-        """Inverse of the thrust mapping: thrust vector -> the acceleration it stands for."""
+        """Exact inverse of ``acc_to_thrust`` (away from its limits): the acceleration setpoint
+        that maps back onto this thrust vector. Body z = normalize(-ax, -ay, g) must be along
+        -thr, so a_xy = -g thr_xy / thr_z; the vertical part is T_z = a_z h/g - h."""
         h = self._pc.hover_thrust
-        k = G / h
-        return (thr[0] * k, thr[1] * k, (thr[2] + h) * k)
+        tz = thr[2]
+        if tz > -1e-6:  # no upward thrust: stands for free fall
+            return (0.0, 0.0, G)
+        return (-G * thr[0] / tz, -G * thr[1] / tz, (tz + h) * G / h)
 
     def _want_takeoff(self, sp: Setpoint, pos: Vec3, offboard: bool) -> bool:
         """PX4 FlightTask::_checkTakeoff (+ the offboard rule for an upward acceleration)."""

@@ -120,7 +120,8 @@ class PositionControl:
         e = [vel_sp[i] - vel[i] for i in range(3)]  # NaN where not controlled
         tp = (e[0] * gains_p[0], e[1] * gains_p[1], e[2] * gains_p[2])
         td = (-vel_dot[0] * gains_d[0], -vel_dot[1] * gains_d[1], -vel_dot[2] * gains_d[2])
-        pid = (tp[0] + vi[0] + td[0], tp[1] + vi[1] + td[1], tp[2] + vi[2] + td[2])
+        ti = (vi[0], vi[1], vi[2])  # the integral this output used (logged as term_i)
+        pid = (tp[0] + ti[0] + td[0], tp[1] + ti[1] + td[1], tp[2] + ti[2] + td[2])
         acc = add_if_not_nan(acc_ff, pid)
         thr_min_eff = max(thr_min, 1e-3)  # always enough thrust length to infer an attitude
         thr = acc_to_thrust(acc, h, tilt_max, thr_min_eff)
@@ -131,7 +132,7 @@ class PositionControl:
             e[2] = 0.0
             sat_z = True
 
-        thr = thrust_priority(thr, thr_max, thr_xy_marg)
+        thr = thrust_priority(thr, thr_max, thr_xy_marg, tilt_max)
         if thr[2] <= -thr_max + 1e-9 or thr[2] >= -thr_min_eff - 1e-9:
             sat_z = True
 
@@ -154,4 +155,4 @@ class PositionControl:
                     vi[i] += e[i] * gains_i[i] * dt
             vi[2] = clamp(vi[2], -G, G)
 
-        return VelocityResult(acc, thr, nan_to_zero(tp), (vi[0], vi[1], vi[2]), nan_to_zero(td), sat_xy, sat_z)
+        return VelocityResult(acc, thr, nan_to_zero(tp), ti, nan_to_zero(td), sat_xy, sat_z)

@@ -43,7 +43,9 @@ def airborne(params: ControlParams = FAST, st: VehicleState | None = None, ticks
     """A controller that is armed and in the 'flight' takeoff state, hovering at ``st``."""
     c = PositionController(params)
     st = st or state()
-    hold = ofb(pos=tuple(st.pos_ned.tolist()))
+    pos = st.pos_ned.tolist()
+    c.update(st, ofb(pos=(pos[0], pos[1], pos[2] - 1.0)), 0.01)  # a climb request takes off
+    hold = ofb(pos=tuple(pos))
     for _ in range(ticks):
         out = c.update(st, hold, 0.01)
     assert out.takeoff_state == "flight", out.takeoff_state
