@@ -93,7 +93,7 @@ def _level(kind: str) -> str:
 
 def _fmt(v: Any) -> str:
     if isinstance(v, float):
-        return repr(round(v, 6)) if math.isfinite(v) else str(v)
+        return f"{v:.6g}"
     text = str(v)
     return f'"{text}"' if (" " in text or not text) else text
 
@@ -417,7 +417,7 @@ class FlightRecorder:
                     try:
                         self.directory.mkdir(parents=True, exist_ok=True)
                         others = self._rotate(exclude=name)
-                        fh = self._open(path)
+                        fh, path = self._create(path)
                         fh.write(head)
                         written = len(head)
                         next_size_check = 0
@@ -445,6 +445,19 @@ class FlightRecorder:
                     fail("write", exc)
                 if kind == "barrier":
                     item[1].set()
+
+    def _create(self, path: Path) -> tuple[BinaryIO, Path]:
+        """Open a new file; if the name is taken (a restart within the same second), take
+        the next free -NNN number rather than overwrite or fail."""
+        stem, _, rest = path.name.partition(".ulg")
+        head, n, tail = stem[:25], int(stem[26:29]), stem[29:]  # offboardd-YYYYmmdd-HHMMSS, NNN, [-standby]
+        for k in range(1000):
+            candidate = path.with_name(f"{head}-{(n + k) % 1000:03d}{tail}.ulg")
+            try:
+                return self._open(candidate), candidate
+            except FileExistsError:
+                continue
+        raise FileExistsError(f"no free file name like {path}")
 
     def _log_files(self, exclude: str | None = None) -> list[tuple[Path, int]]:
         files = []

@@ -331,3 +331,21 @@ def test_metadata_of_any_shape_is_logged_as_info(tmp_path):
     assert info["vehicle_uuid"] == "abc-1" and info["boot_us"] == 2**40 and info["rate_hz"] == 50.0
     assert info["armed"] == "True" and info["_9lives"] == 9
     assert load_flight(path).info["boot_us"] == 2**40
+
+
+def test_a_taken_file_name_is_not_overwritten(tmp_path, monkeypatch):
+    import daemon.flightlog.recorder as recorder_mod
+
+    class Frozen(recorder_mod._dt.datetime):
+        @classmethod
+        def now(cls, tz=None):
+            return recorder_mod._dt.datetime(2026, 1, 2, 3, 4, 5, tzinfo=tz)
+
+    monkeypatch.setattr(recorder_mod._dt, "datetime", Frozen)
+    taken = tmp_path / "offboardd-20260102-030405-001.ulg"
+    taken.write_bytes(b"an earlier run's log")
+    rec = FlightRecorder(tmp_path)  # a restart within the same second: the counter starts at 001 again
+    fly(rec, ToyController, ControlParams(), n=5)
+    rec.close()
+    assert taken.read_bytes() == b"an earlier run's log"
+    assert load_flight(tmp_path / "offboardd-20260102-030405-002.ulg").n_ticks == 5

@@ -61,7 +61,7 @@ def sim_log(tmp_path_factory):
         state = _state(quad.estimate)
         out = ctrl.update(state, ControlInput(Mode.AUTO, auto=phase), dt)
         rec.record_tick(t, state, ControlInput(Mode.AUTO, auto=phase), dt, out,
-                        TickTiming(jitter_s=0.0, state_age_s=t - state.t_s), vehicle_mode="OFFBOARD")
+                        TickTiming(jitter_s=0.0, state_age_s=quad.truth.t_s - state.t_s), vehicle_mode="OFFBOARD")
         if out.auto_done and t - t_phase > 1.0:
             nxt = {id(takeoff): goto, id(goto): land}.get(id(phase))
             rec.event("supervisor", t, state="auto", task=type(nxt).__name__ if nxt else "done")
