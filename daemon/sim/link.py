@@ -658,7 +658,20 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
         v.manual_control(msg)  # type: ignore[attr-defined]
 
 
+def _int(x: float, default: int = 0) -> int:
+    """A command parameter as an integer (NaN, as MAVSDK sends for 'unused', -> default)."""
+    return int(round(x)) if math.isfinite(x) else default
+
+
 def _command(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
+    try:
+        _command_inner(v, link, msg)
+    except (ValueError, TypeError) as exc:  # malformed: refuse it, do not go silent
+        v.statustext(4, f"command {msg.command} rejected: {exc}"[:50])
+        _ack(link, msg, msg.command, cmdr.FAILED)
+
+
+def _command_inner(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
     c = v.commander
     t = v.t_s
     cmd = msg.command
@@ -668,10 +681,10 @@ def _command(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
         if p1 >= 0.5:
             res = c.arm(t)
         else:
-            res = c.disarm(t, force=int(round(p2)) == 21196)
+            res = c.disarm(t, force=_int(p2) == 21196)
     elif cmd == C.MAV_CMD_DO_SET_MODE:
-        if int(p1) & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            nav = nav_from_custom(int(p2), int(msg.param3))
+        if _int(p1) & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            nav = nav_from_custom(_int(p2), _int(msg.param3))
             res = cmdr.UNSUPPORTED if nav is None else c.set_mode(t, nav)
         else:
             res = cmdr.UNSUPPORTED
@@ -688,12 +701,12 @@ def _command(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
             c._do_disarm(t, reason="flight termination")
         res = cmdr.ACCEPTED
     elif cmd == C.MAV_CMD_SET_MESSAGE_INTERVAL:
-        res = link.set_interval(int(p1), p2, t)
+        res = link.set_interval(_int(p1, -1), p2 if math.isfinite(p2) else 0.0, t)
     elif cmd == C.MAV_CMD_GET_MESSAGE_INTERVAL:
-        link.send(link.mav.message_interval_encode(int(p1), link.interval_us(int(p1))))
+        link.send(link.mav.message_interval_encode(_int(p1), link.interval_us(_int(p1))))
         res = cmdr.ACCEPTED
     elif cmd in (C.MAV_CMD_REQUEST_MESSAGE, C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-        msg_id = C.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else int(p1)
+        msg_id = C.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else _int(p1, -1)
         name = MSG_NAME.get(msg_id)
         m = build(v, link, name) if name else None
         _ack(link, msg, cmd, cmdr.ACCEPTED if m is not None else cmdr.DENIED)
