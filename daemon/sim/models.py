@@ -67,6 +67,7 @@ PX4_DEFAULTS: Mapping[str, float] = MappingProxyType(
         "MC_YAWRATE_FF": 0.0,
         "MC_YR_INT_LIM": 0.30,
         "MC_AIRMODE": 0,
+        "MC_YAW_TQ_CUTOFF": 2.0,
         "IMU_GYRO_CUTOFF": 40.0,
         "IMU_DGYRO_CUTOFF": 30.0,
         "THR_MDL_FAC": 0.0,

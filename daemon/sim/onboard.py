@@ -223,21 +223,28 @@ class RateControl:
         self.int_lim = (params["MC_RR_INT_LIM"], params["MC_PR_INT_LIM"], params["MC_YR_INT_LIM"])
         self.gyro_lp = LowPass2p(self.sample_hz, params["IMU_GYRO_CUTOFF"])
         self.dgyro_lp = LowPass2p(self.sample_hz, params["IMU_DGYRO_CUTOFF"])
+        fc = params["MC_YAW_TQ_CUTOFF"]
+        # mc_rate_control low-passes the yaw torque (first order, MC_YAW_TQ_CUTOFF).
+        self.yaw_alpha = 1.0 - math.exp(-2.0 * math.pi * fc / self.sample_hz) if fc > 0.0 else 1.0
+        self.yaw_out = 0.0
         self._prev_rate = None
 
     def reset(self) -> None:
         self.integral = [0.0, 0.0, 0.0]
+        self.yaw_out = 0.0
 
     def update(
         self, rate_sp: Sequence[float], gyro: Sequence[float], dt: float, landed: bool, sat_pos: Sequence[bool], sat_neg: Sequence[bool]
     ) -> tuple[float, float, float]:
         rate = self.gyro_lp.apply(gyro)
+        # As PX4's VehicleAngularVelocity: the angular acceleration is the derivative of the
+        # unfiltered gyro, low-passed at IMU_DGYRO_CUTOFF.
         prev = self._prev_rate
         if prev is None:
-            prev = rate
+            prev = gyro
             self.dgyro_lp.reset((0.0, 0.0, 0.0))
-        acc = self.dgyro_lp.apply(((rate[0] - prev[0]) / dt, (rate[1] - prev[1]) / dt, (rate[2] - prev[2]) / dt))
-        self._prev_rate = rate
+        acc = self.dgyro_lp.apply(((gyro[0] - prev[0]) / dt, (gyro[1] - prev[1]) / dt, (gyro[2] - prev[2]) / dt))
+        self._prev_rate = gyro
         out = []
         integ = self.integral
         for i in range(3):
@@ -252,7 +259,8 @@ class RateControl:
                 v = integ[i] + f * self.ki[i] * e * dt
                 lim = self.int_lim[i]
                 integ[i] = min(lim, max(-lim, v))
-        return out[0], out[1], out[2]
+        self.yaw_out += self.yaw_alpha * (out[2] - self.yaw_out)
+        return out[0], out[1], self.yaw_out
 
 
 class Mixer:

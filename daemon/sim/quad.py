@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
@@ -41,6 +42,12 @@ from daemon.sim.onboard import (
 from daemon.sim.physics import Physics, Wind
 
 DT_S = 0.004
+# Loop latencies. Outputs act on the next physics step, as in SIH's lockstep. The attitude the
+# attitude controller sees lags the truth by 2 steps (8 ms): with it the roll/pitch +10 deg step
+# matches PX4's (t10 0.083 s vs 0.080 s, 10-90 % 0.166 s vs 0.164 s, overshoot 11.0 % vs
+# 9.9-12.0 %); without it the overshoot is 7.5 %. (EKF2's attitude output and the uORB hops.)
+ACTUATOR_DELAY_STEPS = 1
+ATT_DELAY_STEPS = 2
 _DEG = math.pi / 180.0
 _isfinite = math.isfinite
 
@@ -138,7 +145,9 @@ class SimQuad:
         self.rate_sp_cmd: tuple[float, float, float] | None = None
         self.rate_sp = (0.0, 0.0, 0.0)
         self.motor_cmd = [0.0, 0.0, 0.0, 0.0]
+        self._out_delay: deque[list[float]] = deque([[0.0] * 4] * ACTUATOR_DELAY_STEPS, maxlen=ACTUATOR_DELAY_STEPS)
         self._sat = ((False, False, False), (False, False, False))
+        self._att_delay: deque = deque([(1.0, 0.0, 0.0, 0.0)], maxlen=ATT_DELAY_STEPS + 1)
         # Position-control state.
         self.takeoff_state = "disarmed"
         self._ramp = 0.0
@@ -444,8 +453,12 @@ class SimQuad:
             if self.mode in POSITION_MODES and self.armed:
                 self._position_tick(e, est.dt)
             self._land_tick(e, est.dt)
+        # PX4's outputs reach SIH one lockstep later (SIH reads the newest output at the start
+        # of its next step), plus the output module: ACTUATOR_DELAY_STEPS steps in all.
+        cmd = self._out_delay[0]
+        self.phys.step(cmd)
         self._attitude_step()
-        self.phys.step(self.motor_cmd)
+        self._out_delay.append(self.motor_cmd)
         if not b.on_ground:
             self.time_in_air_s += DT_S
 
@@ -459,7 +472,8 @@ class SimQuad:
             self.motor_cmd = [0.0, 0.0, 0.0, 0.0]
             return
         b = self.phys.body
-        q_est = self.est.attitude((b.qw, b.qx, b.qy, b.qz))
+        self._att_delay.append((b.qw, b.qx, b.qy, b.qz))
+        q_est = self.est.attitude(self._att_delay[0])
         p = self.params
         if self.mode == "rates" and self.rate_sp_cmd is not None:
             rsp = self.rate_sp_cmd
