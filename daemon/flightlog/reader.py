@@ -44,6 +44,7 @@ class Tick:
     inputs: ControlInput | None  # None: the law did not run this tick (standby)
     dt_s: float
     output: np.void | None  # the logged control_output row (fields as schema.OUTPUT_FIELDS)
+    output_index: int | None = None  # its row in topic("control_output").records
 
 
 @dataclass
@@ -88,7 +89,7 @@ class FlightLog:
             except (ValueError, IndexError, KeyError) as exc:
                 raise FlightLogError(self.path, -1, f"tick {seq}: {exc}") from None
             j = co_at.get(seq)
-            yield Tick(seq, int(r["timestamp"]), state, inputs, dt, co[j] if j is not None else None)
+            yield Tick(seq, int(r["timestamp"]), state, inputs, dt, co[j] if j is not None else None, j)
 
 
 _KV = re.compile(r'(\w+)=("[^"]*"|\S+)')

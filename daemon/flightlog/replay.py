@@ -89,10 +89,11 @@ def replay(
     ctrl = (controller_factory or default_controller)(used)
 
     names = [name for name, _, _ in schema.OUTPUT_FIELDS]
-    flown: dict[str, list[np.ndarray]] = {n: [] for n in names}
-    mine: dict[str, list[np.ndarray]] = {n: [] for n in names}
-    seqs: list[int] = []
-    times: list[int] = []
+    fmt = schema.CONTROL_OUTPUT
+    enc = schema.OutputEncoder()
+    enc.takeoff_states = list(flight.takeoff_states)  # the log's codes
+    packed: list[bytes] = []
+    logged_rows: list[int] = []
     missing = 0
     for tick in flight.ticks():
         if follow_changes and tick.seq in flight.param_changes:
@@ -102,23 +103,25 @@ def replay(
         if tick.inputs is None:
             continue
         out = ctrl.update(tick.state, tick.inputs, tick.dt_s)
-        if tick.output is None:
+        if tick.output_index is None:
             missing += 1
             continue
-        values = schema.output_values(out, flight.takeoff_states)
-        for name in names:
-            mine[name].append(values[name].reshape(-1))
-            flown[name].append(np.asarray(tick.output[name], dtype=float).reshape(-1))
-        seqs.append(tick.seq)
-        times.append(tick.t_us)
+        # the replayed output in the very representation it was logged in
+        row, _ = enc.encode(tick.t_us, tick.seq, out)
+        packed.append(fmt.struct.pack(*row))
+        logged_rows.append(tick.output_index)
 
-    seq_arr = np.array(seqs, dtype=np.int64)
-    flown_a = {n: np.array(v, dtype=float).reshape(len(seqs), -1) for n, v in flown.items()}
-    mine_a = {n: np.array(v, dtype=float).reshape(len(seqs), -1) for n, v in mine.items()}
+    n_rows = len(logged_rows)
+    flown_rec = flight.topic("control_output").records[np.array(logged_rows, dtype=np.int64)]
+    mine_rec = np.frombuffer(b"".join(packed), dtype=fmt.dtype())
+    seq_arr = flown_rec["seq"].astype(np.int64)
+    times = flown_rec["timestamp"].astype(np.int64)
+    flown_a = {n: flown_rec[n].astype(float).reshape(n_rows, -1) for n in names}
+    mine_a = {n: mine_rec[n].astype(float).reshape(n_rows, -1) for n in names}
     diffs = []
     for n in names:
         a, b = mine_a[n], flown_a[n]
-        if len(seqs) == 0:
+        if n_rows == 0:
             diffs.append(FieldDiff(n, 0.0, 0.0, 0, None))
             continue
         mask = _differs(a, b)
@@ -132,14 +135,13 @@ def replay(
         first = int(seq_arr[np.argmax(mask)]) if mask.any() else None
         diffs.append(FieldDiff(n, max_abs, rms, int(mask.sum()), first))
 
-    t_us = np.array(times, dtype=np.int64)
-    t_s = (t_us - t_us[0]) / 1e6 if len(t_us) else np.zeros(0)
+    t_s = (times - times[0]) / 1e6 if len(times) else np.zeros(0)
     vs = flight.topic("vehicle_state").records["timestamp"]
     duration = float((int(vs[-1]) - int(vs[0])) / 1e6) if len(vs) else 0.0
     return ReplayResult(
         path=flight.path,
         n_ticks=flight.n_ticks,
-        n_compared=len(seqs),
+        n_compared=n_rows,
         duration_s=duration,
         flown_params=flown_params,
         used_params=used,

@@ -366,16 +366,3 @@ class InputDecoder:
             )
         raise ValueError(f"auto task {auto_seq}: unknown kind code {int(r['auto_kind'])}")
 
-
-def output_values(out: ControlOutput, takeoff_states: list[str]) -> dict[str, np.ndarray]:
-    """A ControlOutput as the logged field values (for comparing a replay with the log)."""
-    values = {}
-    for name, typ, n in OUTPUT_FIELDS:
-        v = getattr(out, name)
-        if name == "takeoff_state":
-            values[name] = np.array(float(takeoff_states.index(v)) if v in takeoff_states else -1.0)
-        elif typ == "bool":
-            values[name] = np.array(float(bool(v)))
-        else:
-            values[name] = np.asarray(v, dtype=float).reshape(-1) if n else np.array(float(v))
-    return values
