@@ -16,6 +16,10 @@ Use (from the control task; every call returns at once and never raises)::
     rec.end_flight()                           # release / landed
     rec.close()                                # at shutdown (waits up to timeout_s)
 
+Times (``t_mono_s``) are seconds on the recorder's ``clock`` (``time.monotonic`` by default,
+the same clock as asyncio's loop.time()): the file header takes its start time from it at
+``start_flight``, and ULog tools measure the log's duration from there.
+
 For replay to reproduce a flight exactly, the controller must start the file fresh:
 construct or ``reset()`` it right before ``start_flight`` (or call ``controller_reset``), and
 report every ``set_params``/``reset`` made while a file is open.

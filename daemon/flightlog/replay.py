@@ -116,8 +116,9 @@ def replay(
     mine_rec = np.frombuffer(b"".join(packed), dtype=fmt.dtype())
     seq_arr = flown_rec["seq"].astype(np.int64)
     times = flown_rec["timestamp"].astype(np.int64)
-    flown_a = {n: flown_rec[n].astype(float).reshape(n_rows, -1) for n in names}
-    mine_a = {n: mine_rec[n].astype(float).reshape(n_rows, -1) for n in names}
+    width = {name: max(1, k) for name, _, k in schema.OUTPUT_FIELDS}
+    flown_a = {n: flown_rec[n].astype(float).reshape(n_rows, width[n]) for n in names}
+    mine_a = {n: mine_rec[n].astype(float).reshape(n_rows, width[n]) for n in names}
     diffs = []
     for n in names:
         a, b = mine_a[n], flown_a[n]

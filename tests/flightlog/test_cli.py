@@ -147,3 +147,15 @@ def test_replay_plot_writes_a_png(real_log, tmp_path, monkeypatch):
     out = tmp_path / "replay.png"
     assert cli.main(["replay", str(real_log), "--config", str(cfg), "--profile", "soft", "--plot", str(out)]) == 0
     assert _is_png(out)
+
+
+def test_a_flight_without_ticks_replays_to_nothing_and_does_not_plot(tmp_path, capsys):
+    rec = FlightRecorder(tmp_path)
+    rec.start_flight(ControlParams())
+    rec.end_flight()
+    assert rec.close()
+    (path,) = tmp_path.glob("*.ulg")
+    assert cli.main(["replay", str(path)]) == 0
+    assert "0 ticks" in capsys.readouterr().out
+    assert cli.main(["plot", str(path), "-o", str(tmp_path / "x.png")]) == 65
+    assert "no ticks to plot" in capsys.readouterr().err

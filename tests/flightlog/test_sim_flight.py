@@ -50,7 +50,8 @@ def sim_log(tmp_path_factory):
     quad.set_armed(True)
     ctrl = PositionController(params)
     d = tmp_path_factory.mktemp("sim")
-    rec = FlightRecorder(d)
+    sim_clock = [0.0]
+    rec = FlightRecorder(d, clock=lambda: sim_clock[0])  # the loop's clock here is the sim's
     rec.start_flight(params, {"profile": "sim", "vehicle": "sihsim_quadx"})
     takeoff, goto, land = Takeoff(3.0), Waypoints(((4.0, 2.0, -3.0, math.nan),), 2.0, 0.3), Land()
     phase, t_phase = takeoff, 0.0
@@ -58,6 +59,7 @@ def sim_log(tmp_path_factory):
     max_alt = 0.0
     for k in range(40 * RATE_HZ):
         t = k * dt
+        sim_clock[0] = t
         state = _state(quad.estimate)
         out = ctrl.update(state, ControlInput(Mode.AUTO, auto=phase), dt)
         rec.record_tick(t, state, ControlInput(Mode.AUTO, auto=phase), dt, out,
@@ -88,6 +90,7 @@ def test_sim_flight_log_opens_in_pyulog(sim_log):
     assert counts["auto_waypoint"] == 1
     assert n > 10 * RATE_HZ  # takeoff + goto + land take well over 10 s
     assert u.initial_parameters["MPC_THR_HOVER"] == pytest.approx(load_config(None).params("sim").hover_thrust, abs=1e-6)
+    assert u.last_timestamp - u.start_timestamp == (n - 1) * 20_000  # the duration PX4's tools show
     assert [m.message for m in u.logged_messages if m.message.startswith("supervisor")] == [
         "supervisor state=auto task=Waypoints", "supervisor state=auto task=Land", "supervisor state=auto task=done"]
 
