@@ -132,7 +132,8 @@ def replay(
         d = np.where(np.isnan(d), math.inf, d)  # NaN on one side only: infinitely different
         finite = d[np.isfinite(d)]
         max_abs = float(d.max()) if d.size else 0.0
-        rms = float(np.sqrt(np.mean(finite**2))) if finite.size else 0.0
+        with np.errstate(over="ignore"):  # a damaged log may hold absurd values: rms inf, fine
+            rms = float(np.sqrt(np.mean(finite**2))) if finite.size else 0.0
         first = int(seq_arr[np.argmax(mask)]) if mask.any() else None
         diffs.append(FieldDiff(n, max_abs, rms, int(mask.sum()), first))
 
