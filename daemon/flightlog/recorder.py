@@ -2,6 +2,7 @@
 
 Use (from the control task; every call returns at once and never raises)::
 
+    rec = from_log_config(cfg.log)  # None when log.flight_log_dir is not set, else:
     rec = FlightRecorder("/var/log/offboardd", max_files=50, max_total_bytes=2_000_000_000)
     rec.start_flight(params, {"profile": "sim", "vehicle": "sihsim_quadx"})  # engage
     # each tick, after controller.update():
@@ -105,6 +106,24 @@ def _fmt(v: Any) -> str:
 def event_text(kind: str, fields: Mapping[str, Any]) -> str:
     """'failsafe reason=position_stale age_s=0.41' (what ``event`` logs; parse_event inverts)."""
     return " ".join([kind, *(f"{k}={_fmt(v)}" for k, v in fields.items())])
+
+
+def from_log_config(log_cfg: Any, **kw: Any) -> "FlightRecorder | None":
+    """The recorder ``config.log`` asks for, or None when flight logs are off (no directory).
+
+    Reads ``flight_log_dir``, ``flight_log_keep`` (0 = keep all) and, if the config has them,
+    ``flight_log_max_mb`` (total size) and ``flight_log_standby``."""
+    directory = getattr(log_cfg, "flight_log_dir", None)
+    if not directory:
+        return None
+    max_mb = getattr(log_cfg, "flight_log_max_mb", None)
+    return FlightRecorder(
+        directory,
+        max_files=int(getattr(log_cfg, "flight_log_keep", 50)),
+        max_total_bytes=int(max_mb * 1_000_000) if max_mb else 2_000_000_000,
+        log_standby=bool(getattr(log_cfg, "flight_log_standby", False)),
+        **kw,
+    )
 
 
 class FlightRecorder:

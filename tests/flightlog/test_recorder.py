@@ -349,3 +349,18 @@ def test_a_taken_file_name_is_not_overwritten(tmp_path, monkeypatch):
     rec.close()
     assert taken.read_bytes() == b"an earlier run's log"
     assert load_flight(tmp_path / "offboardd-20260102-030405-002.ulg").n_ticks == 5
+
+
+def test_from_log_config(tmp_path):
+    import dataclasses as dc
+
+    from daemon.config import load_config
+    from daemon.flightlog.recorder import from_log_config
+
+    cfg = load_config(None)
+    assert from_log_config(cfg.log) is None  # no directory configured: no flight logs
+    rec = from_log_config(dc.replace(cfg.log, flight_log_dir=str(tmp_path), flight_log_keep=0))
+    try:
+        assert rec is not None and rec.directory == tmp_path and rec.max_files > 10**9 and not rec.log_standby
+    finally:
+        rec.close()
