@@ -118,7 +118,7 @@ class PositionController:
                 pc.vel_int[i] -= (gd_old[i] - gd_new[i]) * vd[i]
         pc.vel_int[2] = clamp(pc.vel_int[2], -G, G)
         if params.hover_thrust != old.hover_thrust and not self._flying_hte():
-            pc.update_hover_thrust(params.hover_thrust, self._acc_sp_prev[2])
+            pc.update_hover_thrust(params.hover_thrust)
         if not self._was_armed:
             self._hte = hte_init(params.hover_thrust, params.hte_ht_err_init)
 
@@ -290,10 +290,10 @@ class PositionController:
         p = self._p
         if self._flying_hte():
             if self._hte.valid:
-                self._pc.update_hover_thrust(self._hte.hover, self._acc_sp_prev[2])
+                self._pc.update_hover_thrust(self._hte.hover)
         elif before(self._takeoff, RAMPUP):
             # on the ground the integrators are zero anyway: take the profile's value as is
-            self._pc.hover_thrust = p.hover_thrust
+            self._pc.set_hover_thrust(p.hover_thrust)
 
     def _flying_hte(self) -> bool:
         return self._p.use_hte >= 0.5 and not before(self._takeoff, RAMPUP)

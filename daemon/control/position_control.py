@@ -22,6 +22,7 @@ from .control_math import (
 )
 
 _isf = math.isfinite
+NAN = math.nan
 
 
 class VelocityResult(NamedTuple):
@@ -80,19 +81,41 @@ class PositionControl:
     def __init__(self, hover_thrust: float) -> None:
         self.vel_int = [0.0, 0.0, 0.0]
         self.hover_thrust = hover_thrust
+        self._hover_pending: float | None = None
 
     def reset_integral(self) -> None:
         self.vel_int = [0.0, 0.0, 0.0]
 
-    def update_hover_thrust(self, hover_new: float, acc_sp_z: float) -> None:
-        """Change the hover thrust without a thrust bump: absorb the change in ``vel_int_z``.
+    def set_hover_thrust(self, hover: float) -> None:
+        """Take a hover thrust as is (on the ground, where the integral is zero anyway)."""
+        self.hover_thrust = hover
+        self._hover_pending = None
 
-        T = a*h/g - h must stay equal: a' = (a - g) h/h' + g; the integrator takes a' - a.
+    def update_hover_thrust(self, hover_new: float) -> None:
+        """Change the hover thrust without a thrust bump, absorbed by ``vel_int_z``.
+
+        PX4 (updateHoverThrust) keeps T = a h/g - h equal using the previous acceleration
+        setpoint: a' = (a - g) h/h' + g, the integrator takes a' - a. We apply it inside the
+        next ``velocity_control`` with that tick's own acceleration, which makes it exact even
+        when the setpoint or the state moved in between.
         """
         if hover_new > 1e-6 and hover_new != self.hover_thrust:
-            if _isf(acc_sp_z):
-                self.vel_int[2] += (acc_sp_z - G) * self.hover_thrust / hover_new + G - acc_sp_z
-            self.hover_thrust = hover_new
+            self._hover_pending = hover_new
+        else:
+            self._hover_pending = None
+
+    def _apply_pending_hover(self, acc_z: float) -> float:
+        h_new = self._hover_pending
+        self._hover_pending = None
+        if h_new is None:
+            return 0.0
+        h = self.hover_thrust
+        self.hover_thrust = h_new
+        if not _isf(acc_z):
+            return 0.0
+        d = (acc_z - G) * h / h_new + G - acc_z
+        self.vel_int[2] += d
+        return d
 
     def velocity_control(
         self,
@@ -116,13 +139,19 @@ class PositionControl:
         setpoint step gives no derivative kick -- the seed's ``vel_err_d``.
         """
         vi = self.vel_int
-        h = self.hover_thrust
         e = [vel_sp[i] - vel[i] for i in range(3)]  # NaN where not controlled
         tp = (e[0] * gains_p[0], e[1] * gains_p[1], e[2] * gains_p[2])
         td = (-vel_dot[0] * gains_d[0], -vel_dot[1] * gains_d[1], -vel_dot[2] * gains_d[2])
         ti = (vi[0], vi[1], vi[2])  # the integral this output used (logged as term_i)
         pid = (tp[0] + ti[0] + td[0], tp[1] + ti[1] + td[1], tp[2] + ti[2] + td[2])
         acc = add_if_not_nan(acc_ff, pid)
+        if self._hover_pending is not None:
+            # only a velocity-controlled z has an integrator to absorb it; a pure acceleration
+            # setpoint is flown with the new hover thrust as it should be
+            d = self._apply_pending_hover(acc[2] if _isf(pid[2]) else NAN)
+            acc = (acc[0], acc[1], acc[2] + d)
+            ti = (ti[0], ti[1], ti[2] + d)
+        h = self.hover_thrust
         thr_min_eff = max(thr_min, 1e-3)  # always enough thrust length to infer an attitude
         thr = acc_to_thrust(acc, h, tilt_max, thr_min_eff)
 

@@ -13,8 +13,9 @@ from daemon.control.types import ControlInput, Mode, OffboardSetpoint, Sticks, V
 
 NAN = math.nan
 CENTRE = Sticks(0.0, 0.0, 0.0, 0.5)
-# No spool-up wait and no ramp: tests that are not about takeoff start flying at once.
-FAST = replace(ControlParams(), spoolup_time_s=0.0, tko_ramp_t_s=0.0)
+# No spool-up wait and no ramp: tests that are not about takeoff start flying at once; the
+# hover-thrust estimator off so a test of one step sees only that step.
+FAST = replace(ControlParams(), spoolup_time_s=0.0, tko_ramp_t_s=0.0, use_hte=0.0)  # HTE: own tests
 
 
 def quat_yaw(yaw: float) -> np.ndarray:

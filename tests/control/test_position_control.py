@@ -130,7 +130,7 @@ def test_hover_thrust_change_without_bump():
     pc2 = PositionControl(0.5)
     pc2.vel_int = list(pc.vel_int)
     ref = vc(pc2, integrate=False, **state)
-    pc.update_hover_thrust(0.62, ref.acc_sp[2])
+    pc.update_hover_thrust(0.62)
     after = vc(pc, integrate=False, **state)
     assert after.thr_sp[2] == pytest.approx(ref.thr_sp[2], abs=1e-12)
     assert pc.hover_thrust == 0.62

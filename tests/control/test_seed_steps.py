@@ -366,7 +366,7 @@ def test_hover_thrust_estimator_converges_and_gates():
 
 
 def test_hover_thrust_estimate_reset_on_disarm():
-    p = replace(FAST, hover_thrust=0.5)
+    p = replace(FAST, hover_thrust=0.5, use_hte=1.0)
     c = airborne(p)
     for _ in range(600):  # the vehicle accelerates upward at hover thrust: it is lighter
         c.update(state(acc=(0, 0, 0)), ofb(pos=(0.0, 0.0, -10.0)), DT)
