@@ -220,6 +220,7 @@ class Commander:
         self.estimate_ok = True  # set by the runner from the estimator's validity flags
         self.battery_dead = False
         self._takeoff_target_d: float | None = None
+        self._resume_sp_t: float | None = None  # first setpoint after an offboard-loss failsafe
 
     # ---------------------------------------------------------------- reported state
     @property
@@ -358,6 +359,8 @@ class Commander:
         return self.set_mode(t_s, Nav.AUTO_LOITER)
 
     def offboard_setpoint(self, t_s: float, sp: OffboardSetpoint) -> None:
+        if self.failsafe == "offboard_lost" and self._resume_sp_t is None:
+            self._resume_sp_t = t_s
         self._sp_times.append(t_s)
         self.sp = sp
         if self.nav == Nav.OFFBOARD and self.armed:
@@ -394,7 +397,9 @@ class Commander:
             self._enter_failsafe(t_s, "offboard_lost", action)
         elif self.failsafe == "offboard_lost" and signal:
             # PX4: the intention is still OFFBOARD, so it goes back by itself.
-            self._clear_failsafe(t_s, why="offboard setpoints resumed")
+            first = self._resume_sp_t if self._resume_sp_t is not None else t_s
+            self._clear_failsafe(t_s, why="offboard setpoints resumed",
+                                 since_first_setpoint_s=round(t_s - first, 4))
             self._apply_nav(t_s, entering=True)
 
     def _update_rc(self, t_s: float) -> None:
@@ -447,6 +452,7 @@ class Commander:
 
     def _enter_failsafe(self, t_s: float, reason: str, action: str) -> None:
         self.failsafe = reason
+        self._resume_sp_t = None
         if action in ("terminate", "disarm"):
             self._do_disarm(t_s, reason=f"failsafe ({reason})")
             return
@@ -465,10 +471,11 @@ class Commander:
         self.failsafe_nav = {"hold": Nav.AUTO_LOITER, "return": Nav.AUTO_RTL, "land": Nav.AUTO_LAND}[action]
         self._apply_nav(t_s, entering=True)
 
-    def _clear_failsafe(self, t_s: float, why: str) -> None:
+    def _clear_failsafe(self, t_s: float, why: str, **kw: Any) -> None:
         if self.failsafe is None:
             return
-        self._event(t_s, "failsafe_cleared", reason=self.failsafe, why=why)
+        self._resume_sp_t = None
+        self._event(t_s, "failsafe_cleared", reason=self.failsafe, why=why, **kw)
         self.failsafe = None
         self.failsafe_nav = None
 

@@ -103,10 +103,10 @@ def test_offboard_attitude_hover_loss_resume_and_descend() -> None:
                 tr = sim.control.wait_for(lambda t: t["mode"] == "OFFBOARD", sim_timeout_s=1.0)
                 events, _ = sim.control.events(n_ev)
                 cleared = [e for e in events if e["event"] == "failsafe_cleared"]
-                assert cleared
-                first_resumed = min(e["t_s"] for e in events if e["event"] == "failsafe_cleared")
-                print(f"back in OFFBOARD at sim t {first_resumed:.3f} (last setpoint {tr['last_setpoint_t_s']:.3f})")
-                assert cleared[0]["t_s"] - tr["last_setpoint_t_s"] < 0.1
+                assert cleared and cleared[0]["reason"] == "offboard_lost"
+                back_s = cleared[0]["since_first_setpoint_s"]
+                print(f"back in OFFBOARD {back_s:.3f} s after the first resumed setpoint (PX4 0.023 s)")
+                assert back_s < 0.1
                 sim.control.sleep_sim(1.0)
 
                 # 5. An explicit Hold (offboard.stop) changes the intention: setpoints streaming
