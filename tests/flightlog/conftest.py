@@ -8,7 +8,7 @@ import pytest
 
 from daemon.control.params import ControlParams
 from daemon.flightlog.recorder import FlightRecorder
-from flightlog_helpers import ToyController, fly
+from .flightlog_helpers import ToyController, fly
 
 
 @pytest.fixture

@@ -11,9 +11,9 @@ import pytest
 from daemon import cli
 from daemon.control.params import ControlParams
 from daemon.flightlog.recorder import FlightRecorder
-from flightlog_helpers import AT_REAL, fly, script_real
+from .flightlog_helpers import AT_REAL, fly, script_real
 
-from test_replay import tamper_output
+from .test_replay import tamper_output
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from daemon.control.params import ControlParams
 from daemon.flightlog.reader import FlightLogError, load_flight
 from daemon.flightlog.recorder import FlightRecorder
 from daemon.flightlog.replay import replay
-from flightlog_helpers import ToyController, fly
+from .flightlog_helpers import ToyController, fly
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from daemon.control.params import ControlParams, to_px4
 from daemon.flightlog.reader import load_flight
 from daemon.flightlog.recorder import FlightRecorder, TickTiming
 
-from flightlog_helpers import ToyController, VehicleState, fly, script
+from .flightlog_helpers import ToyController, VehicleState, fly, script
 
 pyulog = pytest.importorskip("pyulog")
 

@@ -14,7 +14,7 @@ from daemon.flightlog import schema
 from daemon.flightlog.reader import load_flight
 from daemon.flightlog.recorder import FlightRecorder
 from daemon.flightlog.replay import replay, summary
-from flightlog_helpers import AT_REAL, ToyController, fly, script_real
+from .flightlog_helpers import AT_REAL, ToyController, fly, script_real
 
 N = 240
 N_REAL = 800
