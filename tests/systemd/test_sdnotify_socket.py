@@ -82,6 +82,7 @@ def test_absent_receiver_does_not_raise_or_block(tmp_path):
     assert sdnotify.ready(env={"NOTIFY_SOCKET": str(tmp_path / "nobody.sock")}) is False
 
 
+@pytest.mark.timeout(30)  # a blocking send would hang here: fail instead
 def test_full_receiver_does_not_block(tmp_path):
     """A receiver that never reads: sends fail fast (EAGAIN) instead of blocking the loop."""
     path = str(tmp_path / "full.sock")
