@@ -210,6 +210,7 @@ class FlightRecorder:
             return
         if self._q.qsize() >= self._queue_max:
             self._drop(t_mono_s)
+            self._seq += 1  # the gap in seq tells replay a tick is missing
             return
         timing = timing or TickTiming()
         ts = schema.us(t_mono_s)
@@ -270,17 +271,18 @@ class FlightRecorder:
         parts = [ulog.parameter(name, float(v)) for name, v in to_px4(params).items()]
         parts.append(ulog.info(schema.PARAMS_INFO_KEY, schema.params_json(params, self._seq)))
         parts.append(ulog.logged_string("info", schema.us(t_mono_s), event_text("params_changed", {"seq": self._seq})))
-        self._put_extra(b"".join(parts))
+        # never dropped: rare (a human asks for them) and replay cannot do without them
+        self._q.put(("data", self._file_id, b"".join(parts)))
 
     def controller_reset(self, t_mono_s: float) -> None:
         """The controller was reset(); replay resets it before the next recorded tick."""
         if self._closed or not self._file_id or self._failed_id == self._file_id:
             return
-        self._put_extra(self._data(schema.CONTROL_RESET, (schema.us(t_mono_s), self._seq)))
+        self._q.put(("data", self._file_id, self._data(schema.CONTROL_RESET, (schema.us(t_mono_s), self._seq))))
 
     def _put_extra(self, payload: bytes) -> None:
-        # events, gain changes, resets: a looser bound than ticks (they are rare and matter
-        # more), but still a bound, so a stalled disk cannot grow memory without limit
+        # events: a looser bound than ticks (they are rare and matter more), but still a
+        # bound, so a stalled disk cannot grow memory without limit
         if self._q.qsize() >= 2 * self._queue_max:
             self._dropped += 1
             return

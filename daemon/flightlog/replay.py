@@ -59,10 +59,15 @@ class ReplayResult:
     flown: dict[str, np.ndarray]  # field -> (n, k) as logged
     replayed: dict[str, np.ndarray]  # field -> (n, k) as recomputed
     missing_outputs: int  # ticks with inputs but no logged output (dropped / cut)
+    missing_ticks: int = 0  # ticks the recorder had to drop (gaps in seq)
+    first_gap_seq: int | None = None  # the first missing tick: the law's state diverges there
 
     @property
     def identical(self) -> bool:
-        return all(d.n_differ == 0 for d in self.diffs)
+        """No difference beyond rounding, up to the first tick missing from the log (after a
+        gap the replayed law has missed an update the flown one made)."""
+        return all(d.first_seq is None or (self.first_gap_seq is not None and d.first_seq >= self.first_gap_seq)
+                   for d in self.diffs)
 
 
 def _differs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -138,6 +143,11 @@ def replay(
         diffs.append(FieldDiff(n, max_abs, rms, int(mask.sum()), first))
 
     t_s = (times - times[0]) / 1e6 if len(times) else np.zeros(0)
+    all_seq = flight.topic("vehicle_state").records["seq"].astype(np.int64)
+    steps = np.diff(all_seq)
+    gaps = np.nonzero(steps > 1)[0]
+    first_gap = int(all_seq[gaps[0]] + 1) if len(gaps) else None
+    missing_ticks = int((steps[gaps] - 1).sum()) if len(gaps) else 0
     vs = flight.topic("vehicle_state").records["timestamp"]
     duration = float((int(vs[-1]) - int(vs[0])) / 1e6) if len(vs) else 0.0
     return ReplayResult(
@@ -154,6 +164,8 @@ def replay(
         flown=flown_a,
         replayed=mine_a,
         missing_outputs=missing,
+        missing_ticks=missing_ticks,
+        first_gap_seq=first_gap,
     )
 
 
@@ -174,6 +186,9 @@ def summary(result: ReplayResult, profile_label: str = "flown") -> str:
         f"replay {result.path}: {result.n_ticks} ticks ({result.duration_s:.1f} s), "
         f"law re-run on {result.n_compared}; gains: {profile_label}"
     ]
+    if result.missing_ticks:
+        lines.append(f"  note: {result.missing_ticks} ticks missing from the log (recorder overrun), the first at tick "
+                     f"{result.first_gap_seq}: the determinism check covers the ticks before it")
     if result.missing_outputs:
         lines.append(f"  note: {result.missing_outputs} ticks had inputs but no logged output (dropped records)")
     if result.param_diffs:

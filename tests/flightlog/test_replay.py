@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+import threading
 
 import numpy as np
 import pytest
@@ -120,3 +121,56 @@ def test_a_tampered_output_fails_the_check_at_that_tick(flown_log):
     assert d.max_abs == pytest.approx(1e-3)
     assert all(x.n_differ == 0 for x in result.diffs if x.name != "thrust")
     assert np.isfinite(result.replayed["thrust"]).all()
+
+
+class GatedFile:
+    """A real file whose writes wait while the gate is closed (a disk that stalls for a while)."""
+
+    def __init__(self, path) -> None:
+        self.fh = open(path, "xb")
+        self.gate = threading.Event()
+        self.gate.set()
+
+    def write(self, b):
+        self.gate.wait()
+        return self.fh.write(b)
+
+    def flush(self):
+        self.fh.flush()
+
+    def close(self):
+        self.fh.close()
+
+
+def test_ticks_dropped_by_a_stalled_writer_leave_a_gap_that_replay_reports(tmp_path):
+    from daemon.control.types import VehicleState
+
+    from .flightlog_helpers import script
+
+    files = []
+    rec = FlightRecorder(tmp_path, queue_max=20, opener=lambda p: files.append(GatedFile(p)) or files[-1])
+    ctrl = ToyController(ControlParams())
+    rec.start_flight(ControlParams())
+    for i in range(240):
+        if i == 60:
+            assert rec.wait_idle(10.0)
+            files[0].gate.clear()  # the disk stalls: the queue fills, ticks are dropped
+        if i == 160:
+            files[0].gate.set()
+        if (i < 60 or i >= 160) and i % 10 == 0:
+            assert rec.wait_idle(10.0)  # a test loop outruns any writer: pace it where the disk is fine
+        s = VehicleState(t_s=i * 0.02, pos_ned=np.array([0.01 * i, 0.0, -1.0]), vel_ned=np.array([0.5, 0.0, 0.0]),
+                         q_ned_frd=np.array([1.0, 0.0, 0.0, 0.0]), yaw_rad=0.0, armed=True)
+        inp = script(i, i * 0.02)
+        rec.record_tick(i * 0.02, s, inp, 0.02, ctrl.update(s, inp, 0.02))
+    rec.end_flight()
+    assert rec.close()
+    dropped = rec.status().dropped
+    assert dropped > 0
+    (path,) = tmp_path.glob("*.ulg")
+    result = replay(load_flight(path), controller_factory=ToyController)
+    assert result.missing_ticks == dropped and result.n_ticks == 240 - dropped
+    assert result.first_gap_seq is not None and 60 <= result.first_gap_seq < 160
+    assert result.identical  # up to the gap; after it the toy's integrator has missed updates
+    assert any(d.first_seq is not None and d.first_seq >= result.first_gap_seq for d in result.diffs)
+    assert f"{dropped} ticks missing from the log" in summary(result)
