@@ -40,7 +40,7 @@ failsafe:
   setpoint_ttl_s: 1.0            # default time to live of a velocity / follow setpoint
   tracking_error_max_m: 5.0      # position tracking error above this ...
   tracking_error_time_s: 3.0     # ... for longer than this
-  tilt_max_deg: 60.0             # measured tilt beyond this
+  tilt_max_deg: 60.0             # measured tilt beyond this (must be above the profile's MPC_TILTMAX_AIR)
   battery_land_pct: 15.0         # battery below this -> Land (0 = off)
   link_lost_s: 3.0               # no heartbeat from the autopilot this long
   rc_lost_s: 0.5                 # RC lost this long while flying a stick mode
@@ -65,6 +65,7 @@ rc:
 limits:
   # A command outside these bounds is rejected (with the reason) and changes nothing.
   max_distance_m: 500.0          # horizontal distance of a position target from the local origin
+  max_goto_distance_m: 200.0     # distance of a goto / waypoint / follow target from where the vehicle is
   min_altitude_m: 0.5            # lowest altitude (-d) of a goto / waypoint / follow target (use land to go lower)
   max_altitude_m: 120.0          # highest altitude (-d) of a target
   min_takeoff_alt_m: 1.0

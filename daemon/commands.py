@@ -429,6 +429,31 @@ _PARSERS = {
 }
 
 
+def check_against_position(cmd: Command, pos_ned: Any, limits: LimitsConfig) -> None:
+    """Position targets must lie within ``limits.max_goto_distance_m`` of where the vehicle is.
+
+    For the daemon when a command arrives (parse_request cannot know the position). Raises
+    RequestError naming the target; other commands pass.
+    """
+    if isinstance(cmd, Goto):
+        targets = [("goto", (cmd.n, cmd.e, cmd.d))]
+    elif isinstance(cmd, WaypointsCmd):
+        targets = [(f"waypoints: points[{i}]", p[:3]) for i, p in enumerate(cmd.points)]
+    elif isinstance(cmd, FollowCmd):
+        o = cmd.offset_ned
+        targets = [("follow", (cmd.n + o[0], cmd.e + o[1], cmd.d + o[2]))]
+    else:
+        return
+    here = [float(x) for x in pos_ned]
+    if len(here) != 3 or not all(math.isfinite(x) for x in here):
+        raise RequestError(f"{command_name(cmd)}: the vehicle position is not valid; position targets need one")
+    for where, target in targets:
+        dist = math.dist(here, target)
+        if dist > limits.max_goto_distance_m:
+            raise RequestError(f"{where}: target is {dist:.1f} m from the vehicle, beyond limits.max_goto_distance_m "
+                               f"{limits.max_goto_distance_m:g} m")
+
+
 # --- Encoding --------------------------------------------------------------------------------
 
 
@@ -510,5 +535,5 @@ def decode_reply(line: bytes | str) -> dict[str, Any]:
 __all__ = [
     "RequestError", "Command", "Status", "Engage", "Takeoff", "Goto", "Velocity", "Hold", "Land", "Release",
     "Profile", "SticksCmd", "WaypointsCmd", "FollowCmd", "COMMANDS", "parse_request", "command_name",
-    "to_request", "encode_request", "encode_ok", "encode_error", "decode_reply", "to_jsonable", "MAX_LINE_BYTES",
+    "to_request", "encode_request", "check_against_position", "encode_ok", "encode_error", "decode_reply", "to_jsonable", "MAX_LINE_BYTES",
 ]

@@ -136,6 +136,8 @@ class LimitsConfig:
     """Bounds a command must respect to be accepted at all (checked by daemon.commands)."""
 
     max_distance_m: float = _f(500.0, "horizontal distance of a position target from the local origin", 1.0, 100_000.0)
+    max_goto_distance_m: float = _f(200.0, "distance of a goto / waypoint / follow target from where the vehicle is "
+                                    "(checked by the daemon when the command arrives)", 1.0, 100_000.0)
     min_altitude_m: float = _f(0.5, "lowest altitude (-D) of a position target; go lower with land", -1000.0, 10_000.0)
     max_altitude_m: float = _f(120.0, "highest altitude (-D) of a position target", 0.0, 10_000.0)
     min_takeoff_alt_m: float = _f(1.0, "lowest takeoff altitude", 0.1, 1000.0)
@@ -197,6 +199,10 @@ class Config:
             if profile not in self.profiles:
                 raise ConfigError("--profile", "", f"unknown profile {profile!r}{_hint(profile, self.profiles)}"
                                   f"; known: {', '.join(sorted(self.profiles))}")
+            tilt_air_deg = math.degrees(self.profiles[profile].tilt_max_air_rad)
+            if cfg.failsafe.tilt_max_deg <= tilt_air_deg + 1e-9:
+                raise ConfigError("--profile", "", f"profile {profile!r} allows MPC_TILTMAX_AIR {tilt_air_deg:g} deg, "
+                                  f"not below failsafe.tilt_max_deg {cfg.failsafe.tilt_max_deg:g} deg")
             cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, profile=profile))
         if url is not None:
             reason = _check_url(url)
@@ -559,6 +565,18 @@ def _cross_checks(ctx: _Ctx, cfg: Config, data: Mapping[str, Any]) -> None:
     reason = _check_url(cfg.connection.url)
     if reason:
         raise ctx.error(("connection", "url"), reason)
+    sock = cfg.socket.path
+    if sock is not None:
+        if not os.path.isabs(sock):
+            raise ctx.error(("socket", "path"), f"{sock!r} must be an absolute path")
+        if len(os.fsencode(sock)) > 107:  # sun_path is 108 bytes with the terminating NUL
+            raise ctx.error(("socket", "path"), "longer than 107 bytes, the limit of a Unix socket path")
+    # The failsafe must not fire on a tilt the controller itself is allowed to command.
+    tilt_air_deg = math.degrees(cfg.params().tilt_max_air_rad)
+    if cfg.failsafe.tilt_max_deg <= tilt_air_deg + 1e-9:
+        raise ctx.error(("failsafe", "tilt_max_deg"),
+                        f"{cfg.failsafe.tilt_max_deg:g} deg must be above MPC_TILTMAX_AIR {tilt_air_deg:g} deg of "
+                        f"profile {cfg.control.profile!r} (the controller may tilt that far)")
     lim = cfg.limits
     if lim.min_altitude_m >= lim.max_altitude_m:
         raise ctx.error(("limits", "min_altitude_m"), f"{lim.min_altitude_m:g} must be below max_altitude_m {lim.max_altitude_m:g}")

@@ -310,3 +310,20 @@ def test_encode_error_and_decode_reply():
     for bad in (b"nope", b"[1]", b'{"ok": 1}', b'{"ok": false}'):
         with pytest.raises(ValueError, match="malformed reply"):
             K.decode_reply(bad)
+
+
+def test_check_against_position():
+    lim = LimitsConfig(max_goto_distance_m=10.0)
+    here = np.array([100.0, 0.0, -5.0])
+    K.check_against_position(K.Goto(105.0, 0.0, -5.0, None), here, lim)  # 5 m away: fine
+    with pytest.raises(RequestError, match=r"goto: target is 20.0 m from the vehicle, beyond limits.max_goto_distance_m 10"):
+        K.check_against_position(K.Goto(120.0, 0.0, -5.0, None), here, lim)
+    wps = K.WaypointsCmd(((101.0, 0.0, -5.0, math.nan), (100.0, 30.0, -5.0, math.nan)))
+    with pytest.raises(RequestError, match=r"waypoints: points\[1\]: target is 30.0 m"):
+        K.check_against_position(wps, here, lim)
+    follow = K.FollowCmd(100.0, 0.0, -5.0, 0.0, 0.0, 0.0, (0.0, 15.0, 0.0))  # the offset counts
+    with pytest.raises(RequestError, match="follow: target is 15.0 m"):
+        K.check_against_position(follow, here, lim)
+    with pytest.raises(RequestError, match="position is not valid"):
+        K.check_against_position(K.Goto(0.0, 0.0, -5.0, None), np.array([np.nan, 0.0, 0.0]), lim)
+    K.check_against_position(K.Hold(), np.array([np.nan] * 3), lim)  # not a position target

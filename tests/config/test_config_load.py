@@ -116,6 +116,9 @@ def test_with_overrides():
         cfg.with_overrides(profile="x500")
     with pytest.raises(ConfigError, match=r"--connect: connection URL"):
         cfg.with_overrides(url="14540")
+    steep = loads("profiles: {steep: {MPC_TILTMAX_AIR: 70}}\n", "s.yaml")
+    with pytest.raises(ConfigError, match=r"profile 'steep' allows MPC_TILTMAX_AIR 70 deg, not below failsafe.tilt_max_deg 60"):
+        steep.with_overrides(profile="steep")
 
 
 def test_resolve_path_prefers_argument(tmp_path, monkeypatch):
@@ -421,3 +424,19 @@ def test_config_type_is_what_api_md_names():
         assert len(getattr(cfg.failsafe.geofence, name)) == 2
     for name in ("level", "format", "flight_log_dir"):
         assert hasattr(cfg.log, name)
+
+
+@pytest.mark.parametrize("text,key,reason", [
+    ("socket: {path: relative.sock}\n", "socket.path", "must be an absolute path"),
+    ("socket: {path: /" + "x" * 120 + "}\n", "socket.path", "longer than 107 bytes"),
+    ("failsafe: {tilt_max_deg: 40}\n", "failsafe.tilt_max_deg", "must be above MPC_TILTMAX_AIR 45 deg of profile 'sim'"),
+    ("failsafe: {tilt_max_deg: 40}\ncontrol: {profile: slow}\nprofiles: {slow: {MPC_TILTMAX_AIR: 30}}\n", None, None),
+])
+def test_cross_section_checks(tmp_path, text, key, reason):
+    path = write(tmp_path, text)
+    if key is None:
+        assert load_config(path).failsafe.tilt_max_deg == 40.0
+        return
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert info.value.key_path == key and reason in info.value.reason
