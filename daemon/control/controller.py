@@ -33,7 +33,7 @@ from .sticks import (
     update_yaw_sp,
 )
 from .takeoff import FLIGHT, RAMPUP, TakeoffStatus, before, ramp_initial_vz, takeoff_step, upward_velocity_limit
-from .types import ControlInput, ControlOutput, Mode, OffboardSetpoint, Sticks, VehicleState
+from .types import ControlInput, ControlOutput, Mode, OffboardSetpoint, Sticks, VehicleState, make_output
 
 NAN = math.nan
 _isf = math.isfinite
@@ -353,24 +353,26 @@ class PositionController:
             roll, pitch = stick_roll_pitch(s, p.man_tilt_max_rad)
             _, _, bz = cm.euler_to_dcm(roll, pitch, self._yaw_sp)
             acc_ff[0], acc_ff[1] = -G * bz[0] / bz[2], -G * bz[1] / bz[2]
-        self._seed_manual_yaw(s, t)
+        yaw_rate = self._seed_manual_yaw(s, t)
         return Setpoint(
-            pos=(pos_sp[0], pos_sp[1], pos_sp[2]),
-            vel=(vel_ff[0], vel_ff[1], vel_ff[2]),
-            acc=(acc_ff[0], acc_ff[1], acc_ff[2]),
-            yaw=self._yaw_sp,
-            yaw_rate=stick_yaw_rate(s, p),
-            lim_xy=p.xy_vel_max,
+            (pos_sp[0], pos_sp[1], pos_sp[2]),
+            (vel_ff[0], vel_ff[1], vel_ff[2]),
+            (acc_ff[0], acc_ff[1], acc_ff[2]),
+            self._yaw_sp,
+            yaw_rate,
         )
 
-    def _seed_manual_yaw(self, s: Sticks, t: _Tick) -> None:
+    def _seed_manual_yaw(self, s: Sticks, t: _Tick) -> float:
         """Seed: yaw (1) heading hold -- the setpoint stays; (2) yaw stick -> rate limited by
-        MPC_MAN_Y_MAX, the setpoint not leading by more than it can track. Not on the ground."""
+        MPC_MAN_Y_MAX, the setpoint not leading by more than it can track. Not on the ground.
+        Returns the stick's yaw rate (the feed-forward)."""
+        rate = stick_yaw_rate(s, self._p)
         if self._land.landed or before(self._takeoff, RAMPUP):
             if _isf(t.yaw):
                 self._yaw_sp = t.yaw  # do not move yaw while sitting on the ground
-            return
-        self._yaw_sp = update_yaw_sp(self._yaw_sp, t.yaw, stick_yaw_rate(s, self._p), t.dt, self._p.man_yaw_max_rad_s)
+            return 0.0
+        self._yaw_sp = update_yaw_sp(self._yaw_sp, t.yaw, rate, t.dt, self._p.man_yaw_max_rad_s)
+        return rate
 
     def _seed_control_offboard(self, ofb: OffboardSetpoint | None, t: _Tick) -> Setpoint | None:
         """Seed ``control_offboard``: external pos/vel/acc per axis (NaN = not controlled), yaw
@@ -429,13 +431,13 @@ class PositionController:
         self._pos_sp = list(t.pos)
         self._vel_sp_prev = cm.nan_to_zero(t.vel)
         self._takeoff = takeoff_step(self._takeoff, armed, self._land.landed, False, True, t.dt, p.spoolup_time_s, p.tko_ramp_t_s)
-        self._seed_manual_yaw(s, t)
+        yaw_rate = self._seed_manual_yaw(s, t)
         roll, pitch = stick_roll_pitch(s, p.man_tilt_max_rad)
         cx, cy, cz = cm.euler_to_dcm(roll, pitch, self._yaw_sp)
         thrust = throttle_to_thrust(s.throttle, self._pc.hover_thrust, p.thr_min, p.thr_max) if armed else 0.0
         thr = (-cz[0] * thrust, -cz[1] * thrust, -cz[2] * thrust)
         return self._finish(t, armed, cx, cy, cz, thr, acc_sp=self._acc_from_thrust(thr), vel_sp=NAN3, pos_sp=NAN3,
-                            res=None, yaw_rate=stick_yaw_rate(s, p))
+                            res=None, yaw_rate=yaw_rate)
 
     def _seed_offboard_idle(self, t: _Tick, armed: bool) -> ControlOutput:
         """Seed: offboard IDLE -> "every attitude setpoint value is set to zero" and thrust to
@@ -703,26 +705,11 @@ class PositionController:
         # one allocation for all the output vectors (read-only views of it)
         buf = np.array((*qd, *thr, *acc_sp, *vel_sp, *pos_sp, *tp, *ti, *td))
         buf.flags.writeable = False
-        return ControlOutput(
-            q_ned_frd=buf[0:4],
-            roll_rad=roll,
-            pitch_rad=pitch,
-            yaw_rad=yaw_o,
-            thrust=thrust,
-            thrust_ned=buf[4:7],
-            acc_sp_ned=buf[7:10],
-            vel_sp_ned=buf[10:13],
-            pos_sp_ned=buf[13:16],
-            term_p=buf[16:19],
-            term_i=buf[19:22],
-            term_d=buf[22:25],
-            saturated_xy=sxy,
-            saturated_z=sz,
-            hover_thrust=self._pc.hover_thrust,
-            input_valid=t.valid,
-            failsafe_setpoint=t.failsafe,
-            landed=self._land.landed,
-            takeoff_state=self._takeoff.state,
-            auto_done=mode_done,
-            yaw_rate_sp_rad_s=yaw_rate if _isf(yaw_rate) else NAN,
+        return make_output(  # ControlOutput, fields in declaration order
+            buf[0:4], roll, pitch, yaw_o, thrust,  # q_ned_frd, roll/pitch/yaw_rad, thrust
+            buf[4:7], buf[7:10], buf[10:13], buf[13:16],  # thrust_ned, acc/vel/pos_sp_ned
+            buf[16:19], buf[19:22], buf[22:25],  # term_p, term_i, term_d
+            sxy, sz, self._pc.hover_thrust, t.valid, t.failsafe,
+            self._land.landed, self._takeoff.state, mode_done,
+            yaw_rate if _isf(yaw_rate) else NAN,  # yaw_rate_sp_rad_s
         )

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -135,3 +135,17 @@ class ControlOutput:
     takeoff_state: str  # disarmed | spoolup | ready_for_takeoff | rampup | flight
     auto_done: bool  # takeoff altitude reached / last waypoint reached / landed
     yaw_rate_sp_rad_s: float = math.nan  # yaw rate feed-forward (NaN = none)
+
+
+_OUTPUT_FIELDS = tuple(f.name for f in fields(ControlOutput))
+
+
+def make_output(*values: object) -> ControlOutput:
+    """Build a ControlOutput from its field values in declaration order, without the frozen
+    dataclass ``__init__`` (21 ``object.__setattr__`` calls cost more than the control law's
+    arithmetic at 250 Hz). The result is an ordinary, equal-comparing, frozen ControlOutput."""
+    if len(values) != len(_OUTPUT_FIELDS):
+        raise TypeError(f"make_output: {len(values)} values for {len(_OUTPUT_FIELDS)} fields")
+    out = object.__new__(ControlOutput)
+    out.__dict__.update(zip(_OUTPUT_FIELDS, values))
+    return out
