@@ -347,33 +347,38 @@ def _read_yaml(text: str, source: str) -> tuple[Any, Lines]:
 
 
 def _check_size(root: yaml.Node, source: str) -> None:
-    """Count nodes as if aliases were expanded (memoised, so a bomb costs nothing to measure)."""
-    memo: dict[int, int] = {}
+    """Measure the tree as if aliases were expanded: node count and depth (memoised per node,
+    so measuring a bomb costs nothing; an alias chain cannot nest deeper than MAX_DEPTH)."""
+    memo: dict[int, tuple[int, int]] = {}
     active: set[int] = set()
 
-    def size(node: yaml.Node) -> int:
+    def measure(node: yaml.Node) -> tuple[int, int]:
         key = id(node)
         if key in memo:
             return memo[key]
         if key in active:
             raise ConfigError(source, "", "recursive YAML alias", node.start_mark.line + 1)
         active.add(key)
-        total = 1
+        children: list[yaml.Node] = []
         if isinstance(node, yaml.SequenceNode):
-            for child in node.value:
-                total += size(child)
-                if total > MAX_NODES:
-                    break
+            children = list(node.value)
         elif isinstance(node, yaml.MappingNode):
-            for k, v in node.value:
-                total += size(k) + size(v)
-                if total > MAX_NODES:
-                    break
+            children = [n for pair in node.value for n in pair]
+        total, depth = 1, 1
+        for child in children:
+            n, d = measure(child)
+            total += n
+            depth = max(depth, d + 1)
+            if total > MAX_NODES:
+                break
+        if depth > MAX_DEPTH:
+            raise ConfigError(source, "", f"nested deeper than {MAX_DEPTH} levels once aliases are expanded",
+                              node.start_mark.line + 1)
         active.discard(key)
-        memo[key] = total
-        return total
+        memo[key] = (total, depth)
+        return total, depth
 
-    if size(root) > MAX_NODES:
+    if measure(root)[0] > MAX_NODES:
         raise ConfigError(source, "", f"more than {MAX_NODES} values once aliases are expanded "
                           "(an alias bomb?); not a config file")
 

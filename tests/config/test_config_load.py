@@ -230,6 +230,15 @@ def test_alias_bomb_is_rejected_without_expanding(tmp_path):
         load_config(path)
 
 
+def test_alias_chain_cannot_nest_deeper_than_the_limit(tmp_path):
+    lines = ["a0: &a0 [1]"] + [f"a{i}: &a{i} [*a{i - 1}]" for i in range(1, 2000)]
+    path = write(tmp_path, "\n".join(lines) + "\n")
+    with pytest.raises(ConfigError, match="nested deeper than 32 levels once aliases are expanded"):
+        load_config(path)
+    ok = write(tmp_path, "failsafe:\n  geofence:\n    north_m: &box [-50, 50]\n    east_m: *box\n", "ok.yaml")
+    assert load_config(ok).failsafe.geofence.east_m == (-50.0, 50.0)  # a harmless alias is fine
+
+
 def test_huge_file_is_rejected(tmp_path):
     path = tmp_path / "huge.yaml"
     path.write_text("# " + "x" * (C.MAX_FILE_BYTES + 10) + "\n")
