@@ -72,6 +72,21 @@ def _quat(a: object) -> tuple[float, float, float, float] | None:
     return None
 
 
+def _float(x: object) -> float:
+    """Any number -> float; anything else -> NaN (bad input is handled as invalid, never raised)."""
+    try:
+        return float(x)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return NAN
+
+
+def _counter(x: object, prev: int | None) -> int | None:
+    try:
+        return int(x)  # type: ignore[call-overload]
+    except (TypeError, ValueError):
+        return prev
+
+
 def _same3(a: Vec3, b: Vec3) -> bool:
     return all(x == y or (x != x and y != y) for x, y in zip(a, b))
 
@@ -159,13 +174,19 @@ class PositionController:
         return self._p
 
     def update(self, state: VehicleState, inputs: ControlInput, dt_s: float) -> ControlOutput:
-        p = self._p
-        dt = clamp(float(dt_s), DT_MIN_S, DT_MAX_S) if _isf(dt_s) else DT_MAX_S
+        dt = _float(dt_s)
+        dt = clamp(dt, DT_MIN_S, DT_MAX_S) if _isf(dt) else DT_MAX_S
         pos, vel = _vec3(state.pos_ned), _vec3(state.vel_ned)
         q = _quat(state.q_ned_frd)
-        yaw = float(state.yaw_rad) if _isf(state.yaw_rad) else (cm.yaw_from_quat(q) if q else NAN)
-        armed = bool(state.armed)
-        mode = inputs.mode if isinstance(inputs.mode, Mode) else Mode.POSCTL
+        yaw = _float(state.yaw_rad)
+        if not _isf(yaw):
+            yaw = cm.yaw_from_quat(q) if q else NAN
+        try:
+            armed = bool(state.armed)
+        except (TypeError, ValueError):
+            armed = self._was_armed  # unreadable flag: no arming edge from it
+        mode_ok = isinstance(inputs.mode, Mode)
+        mode = inputs.mode if mode_ok else Mode.OFFBOARD  # an unknown mode flies the failsafe
         t = _Tick(pos=pos, vel=vel, yaw=yaw, dt=dt)
 
         self._seed_arming_edge(armed)
@@ -184,17 +205,22 @@ class PositionController:
         if mode is Mode.MANUAL and sticks_valid(inputs.sticks):
             return self._seed_manual_attitude(inputs, t, armed)
         ofb = inputs.offboard
-        if mode is Mode.OFFBOARD and isinstance(ofb, OffboardSetpoint) and ofb.idle:
+        if mode_ok and mode is Mode.OFFBOARD and isinstance(ofb, OffboardSetpoint) and ofb.idle is True:
             return self._seed_offboard_idle(t, armed)
 
         loop = begin_tick(mode, self._pos_hold_engaged, self._alt_hold_engaged)
-        sp: Setpoint | None
-        if flags.manual:
-            sp = self._seed_control_manual(inputs, loop, t) if sticks_valid(inputs.sticks) else None
-        elif flags.offboard:
-            sp = self._seed_control_offboard(ofb, t)
-        else:
-            sp = self._seed_control_auto(inputs.auto, t)
+        sp: Setpoint | None = None
+        try:
+            if not mode_ok:
+                pass
+            elif flags.manual:
+                sp = self._seed_control_manual(inputs, loop, t) if sticks_valid(inputs.sticks) else None
+            elif flags.offboard:
+                sp = self._seed_control_offboard(ofb, t)
+            else:
+                sp = self._seed_control_auto(inputs.auto, t)
+        except (TypeError, ValueError, AttributeError, IndexError):
+            sp = None  # a malformed setpoint is an invalid one: the failsafe below flies
 
         # --- input validity at the door, failsafe setpoint otherwise --------------------------
         valid = sp is not None and input_valid(sp.pos, sp.vel, sp.acc, pos, vel, vel_dot)
@@ -228,7 +254,8 @@ class PositionController:
     def _seed_estimator_reset(self, state: VehicleState, pos: Vec3) -> None:
         """Estimator reset (counter changed): shift every held setpoint by the observed jump and
         restart the derivative filter, so a reset is not flown as a step (PX4 today)."""
-        xy_c, z_c = int(state.xy_reset_counter), int(state.z_reset_counter)
+        xy_c = _counter(state.xy_reset_counter, self._xy_reset_counter)
+        z_c = _counter(state.z_reset_counter, self._z_reset_counter)
         prev = self._pos_prev
         dx = dy = dz = 0.0
         if self._xy_reset_counter is not None and xy_c != self._xy_reset_counter:
@@ -386,7 +413,7 @@ class PositionController:
             self._ofb_raw_pos = raw
         s = self._ofb_shift
         pos_sp = (raw[0] + s[0], raw[1] + s[1], raw[2] + s[2])
-        yaw_sp, rate = float(ofb.yaw_rad), float(ofb.yaw_rate_rad_s)
+        yaw_sp, rate = _float(ofb.yaw_rad), _float(ofb.yaw_rate_rad_s)
         if _isf(yaw_sp):
             self._yaw_sp = cm.wrap_pi(yaw_sp)
         elif _isf(rate):

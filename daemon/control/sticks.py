@@ -24,7 +24,7 @@ def sticks_valid(s: Sticks | None) -> bool:
         return False
     try:
         return math.isfinite(s.roll + s.pitch + s.yaw + s.throttle)
-    except TypeError:
+    except (TypeError, AttributeError):
         return False
 
 

@@ -132,3 +132,27 @@ def test_no_bump_on_hover_thrust_change(p, pos, vel, sp, new_hover, ticks):
         return  # the integrator limit (+/- g) cannot absorb a change that large
     assert a.hover_thrust == new_hover
     assert np.allclose(a.thrust_ned, b.thrust_ned, atol=1e-9)
+
+
+junk = st.sampled_from([None, "x", (), (1.0,), [1.0, 2.0], {"a": 1}, object(), np.zeros(5), math.nan, 1e300])
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    pos=st.one_of(junk, any3.map(np.array)), vel=st.one_of(junk, any3.map(np.array)), q=junk, yaw=junk,
+    counter=junk, armed=st.one_of(junk, st.booleans()), mode=st.one_of(junk, st.sampled_from(list(Mode))),
+    sticks=st.one_of(junk, sticks_st, st.builds(Sticks, junk, junk, junk, junk)),
+    offboard=st.one_of(junk, offboard_st, st.builds(OffboardSetpoint, junk, junk, junk, junk, junk, junk)),
+    auto=st.one_of(junk, auto_st, st.builds(Takeoff, junk), st.builds(Waypoints, junk, junk, junk), st.builds(Follow, junk, junk, junk)),
+    dt=st.one_of(junk, dt_st),
+)
+def test_malformed_inputs_never_raise_and_output_stays_finite(pos, vel, q, yaw, counter, armed, mode, sticks, offboard, auto, dt):
+    """Bad telemetry or commands are invalid input: the failsafe flies, nothing raises."""
+    c = PositionController(ControlParams())
+    good = VehicleState(0.0, np.array([0.0, 0.0, -5.0]), np.zeros(3), quat_yaw(0.0), 0.0, True)
+    bad = VehicleState(0.0, pos, vel, q, yaw, armed, counter, counter)
+    inp = ControlInput(mode, sticks=sticks, offboard=offboard, auto=auto)
+    for s in (good, bad, good, bad):
+        out = c.update(s, inp, dt)
+        assert np.all(np.isfinite(out.q_ned_frd)) and math.isfinite(out.thrust)
+        assert abs(np.linalg.norm(out.q_ned_frd) - 1.0) < 1e-9 and out.thrust_ned[2] <= 0.0
