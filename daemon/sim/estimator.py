@@ -1,8 +1,8 @@
 """The simulated vehicle's state estimate: ground truth plus the errors PX4's EKF2 shows on SIH.
 
 By default it errs the way EKF2 did in shared/data/px4-sitl-sih (section 5 of its README):
-a slowly wandering position offset of tens of centimetres, mostly vertical; correlated
-velocity error of 0.1-0.3 m/s; heading drift of a few degrees; a small tilt error that only
+a slowly wandering position offset of tens of centimetres, mostly vertical; velocity error of
+0.1-0.3 m/s (the offset's own rate, a small correlated bias and white noise); heading drift of a few degrees; a small tilt error that only
 builds up in the air. Every error is a seeded Gauss-Markov process, so a seed reproduces it.
 Position and velocity become valid ``valid_after_s`` after start (PX4: about 1.7 s) unless
 ``instant``. Faults: a position jump with reset counters (an EKF reset), freeze, invalidate.
@@ -29,12 +29,17 @@ class EstimatorConfig:
     delay_s: float = 0.0
     valid_after_s: float = 1.7
     instant: bool = False
+    # The position offset is smooth (its rate is itself a Gauss-Markov process, correlation
+    # pos_offset_rate_tau_s) so that it wanders by centimetres per second, not jitters.
     pos_offset_sigma_m: tuple[float, float, float] = (0.10, 0.10, 0.25)
     pos_offset_tau_s: float = 60.0
+    pos_offset_rate_tau_s: float = 5.0
     pos_noise_m: float = 0.01
-    vel_error_sigma_m_s: tuple[float, float, float] = (0.10, 0.10, 0.05)
+    # Velocity error = the rate of the position offset (consistent, as an EKF fusing GNSS
+    # position and velocity) + a correlated bias + white noise: RMS ~0.12 m/s horizontally.
+    vel_error_sigma_m_s: tuple[float, float, float] = (0.03, 0.03, 0.03)
     vel_error_tau_s: float = 1.0
-    vel_noise_m_s: float = 0.02
+    vel_noise_m_s: float = 0.08
     heading_drift_sigma_deg: float = 3.0
     heading_drift_tau_s: float = 60.0
     # PX4 showed 1-3 deg in the air; the default is smaller so that open-loop attitude
@@ -52,7 +57,7 @@ class EstimatorConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"EstimatorConfig.{name} must be >= 0, got {v!r}")
-        for name in ("pos_offset_tau_s", "vel_error_tau_s", "heading_drift_tau_s", "tilt_error_tau_s"):
+        for name in ("pos_offset_tau_s", "pos_offset_rate_tau_s", "vel_error_tau_s", "heading_drift_tau_s", "tilt_error_tau_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"EstimatorConfig.{name} must be > 0, got {v!r}")
@@ -123,6 +128,10 @@ class Estimator:
         self.delay_samples = int(round(config.delay_s / sim_dt_s))
         self._buf: deque[tuple] = deque(maxlen=self.delay_samples + 1)
         self.pos_off = [0.0, 0.0, 0.0]
+        self.pos_off_rate = [0.0, 0.0, 0.0]
+        # Rate std giving the configured stationary offset std: var(x) = s_r^2 tx^2 tr / (tx + tr).
+        tx, tr = config.pos_offset_tau_s, config.pos_offset_rate_tau_s
+        self._rate_sigma = tuple(s / math.sqrt(tx * tx * tr / (tx + tr)) for s in config.pos_offset_sigma_m)
         self.vel_err = [0.0, 0.0, 0.0]
         self.jump = [0.0, 0.0, 0.0]  # accumulated injected jumps
         self.heading_err = 0.0
@@ -147,8 +156,10 @@ class Estimator:
         dt = self.dt
         g = self.rng.gauss
         po, ve = self.pos_off, self.vel_err
+        pr = self.pos_off_rate
         for i in range(3):
-            po[i] = _ou(po[i], cfg.pos_offset_sigma_m[i], dt, cfg.pos_offset_tau_s, g)
+            pr[i] = _ou(pr[i], self._rate_sigma[i], dt, cfg.pos_offset_rate_tau_s, g)
+            po[i] += (pr[i] - po[i] / cfg.pos_offset_tau_s) * dt
             ve[i] = _ou(ve[i], cfg.vel_error_sigma_m_s[i], dt, cfg.vel_error_tau_s, g)
         self.heading_err = _ou(self.heading_err, cfg.heading_drift_sigma_deg * _DEG, dt, cfg.heading_drift_tau_s, g)
         te = self.tilt_err
@@ -163,7 +174,7 @@ class Estimator:
         pn, vn = cfg.pos_noise_m, cfg.vel_noise_m_s
         j = self.jump
         est_pos = tuple(pos[i] + po[i] + j[i] + (g(0.0, pn) if pn > 0.0 else 0.0) for i in range(3))
-        est_vel = tuple(vel[i] + ve[i] + (g(0.0, vn) if vn > 0.0 else 0.0) for i in range(3))
+        est_vel = tuple(vel[i] + pr[i] + ve[i] + (g(0.0, vn) if vn > 0.0 else 0.0) for i in range(3))
         q_est = qmul(self.q_err, q)
         valid = (cfg.instant or t >= cfg.valid_after_s) and not self.forced_invalid
         att_valid = (cfg.instant or t >= 0.5) and not self.forced_invalid
