@@ -317,7 +317,10 @@ class _TooDeep(Exception):
 
 
 def _read_yaml(text: str, source: str) -> tuple[Any, Lines]:
-    loader = _BoundedLoader(text)
+    try:
+        loader = _BoundedLoader(text)  # checks the characters already
+    except yaml.YAMLError as exc:
+        raise ConfigError(source, "", f"invalid YAML: {exc}") from None
     try:
         try:
             node = loader.get_single_node()

@@ -449,3 +449,36 @@ def test_cross_section_checks(tmp_path, text, key, reason):
     with pytest.raises(ConfigError) as info:
         load_config(path)
     assert info.value.key_path == key and reason in info.value.reason
+
+
+# --- fuzz: a config file can only be valid or a ConfigError ------------------------------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_leaf = (st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats() | st.text(max_size=6)
+         | st.sampled_from(["sim", "udpin://0.0.0.0:1", "POSCTL", "info", "json", "px4_default"]))
+_keys = st.sampled_from(sorted(set(C.SECTIONS) | {"profiles", "extends", "rate_hz", "profile", "url", "geofence",
+                                                  "north_m", "MPC_XY_P", "MPC_THR_HOVER", "level", "mode", "x"}))
+_tree = st.recursive(_leaf, lambda ch: st.lists(ch, max_size=3) | st.dictionaries(_keys, ch, max_size=4),
+                     max_leaves=25)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.dictionaries(_keys, _tree, max_size=5))
+def test_fuzz_structured_configs_are_valid_or_config_error(data):
+    try:
+        cfg = loads(yaml.safe_dump(data), "fuzz.yaml")
+    except ConfigError as exc:
+        assert str(exc).startswith("fuzz.yaml")
+    else:
+        assert isinstance(cfg, Config) and cfg.control.profile in cfg.profiles
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.text(max_size=300) | st.binary(max_size=300))
+def test_fuzz_arbitrary_text_is_valid_or_config_error(text):
+    try:
+        loads(text, "fuzz.yaml")
+    except ConfigError as exc:
+        assert str(exc).startswith("fuzz.yaml")
