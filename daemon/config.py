@@ -319,8 +319,11 @@ class _TooDeep(Exception):
 def _read_yaml(text: str, source: str) -> tuple[Any, Lines]:
     try:
         loader = _BoundedLoader(text)  # checks the characters already
+    except yaml.reader.ReaderError as exc:
+        line = text.count("\n", 0, exc.position) + 1
+        raise ConfigError(source, "", f"invalid YAML: control character {chr(exc.character) if isinstance(exc.character, int) else exc.character!r} is not allowed", line) from None
     except yaml.YAMLError as exc:
-        raise ConfigError(source, "", f"invalid YAML: {exc}") from None
+        raise ConfigError(source, "", f"invalid YAML: {' '.join(str(exc).split())}") from None
     try:
         try:
             node = loader.get_single_node()

@@ -206,6 +206,7 @@ STRUCTURAL = [
     ("<<: {control: {rate_hz: 20}}\n", "merge keys", 1),
     ("a: &a [*a]\n", "recursive YAML alias", 1),
     ("[" * 200 + "]" * 200 + "\n", "nested deeper than", 1),
+    ("control:\n  rate_hz: 5\x00\n", "control character '\\x00'", 2),
 ]
 
 
