@@ -8,6 +8,7 @@ of what is wrong; the CLIs turn it into exit status 65.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from dataclasses import dataclass, field
@@ -58,6 +59,9 @@ class FlightLog:
     takeoff_states: list[str]
     mode_names: tuple[str, ...]
     waypoints: dict[int, list[tuple[float, ...]]] = field(default_factory=dict)
+    # what happened to the controller before tick seq, in the order it happened:
+    # ("params", ControlParams) | ("reset", None) | ("state", snapshot dict)
+    actions: dict[int, list[tuple[str, Any]]] = field(default_factory=dict)
 
     def topic(self, name: str) -> Topic:
         return self.ulog.topics[name]
@@ -118,6 +122,7 @@ def load_flight(path: str | os.PathLike, allow_truncated: bool = False) -> Fligh
 
     params: ControlParams | None = None
     changes: dict[int, ControlParams] = {}
+    timeline: list[tuple[int, int, str, Any]] = []  # (file offset, seq, kind, payload)
     for k, (off, text) in enumerate(u.info_all.get(schema.PARAMS_INFO_KEY, [])):
         try:
             seq, p = schema.params_from_json(text)
@@ -127,6 +132,18 @@ def load_flight(path: str | os.PathLike, allow_truncated: bool = False) -> Fligh
             params = p
         else:
             changes[seq] = p
+            timeline.append((off, seq, "params", p))
+    for key, kind in ((schema.RESET_INFO_KEY, "reset"), (schema.STATE_INFO_KEY, "state")):
+        for off, text in u.info_all.get(key, []):
+            try:
+                obj = json.loads(text)
+                seq = int(obj.pop("seq"))
+            except (ValueError, KeyError, TypeError, AttributeError) as exc:
+                raise FlightLogError(path, off, f"bad {key} info: {exc}") from None
+            timeline.append((off, seq, kind, obj if kind == "state" else None))
+    actions: dict[int, list[tuple[str, Any]]] = {}
+    for _, seq, kind, payload in sorted(timeline, key=lambda e: e[0]):
+        actions.setdefault(seq, []).append((kind, payload))
 
     modes = tuple(str(u.info.get("mode_names", ",".join(schema.MODE_NAMES))).split(","))
     takeoff_states = str(u.info.get("takeoff_state_names", ",".join(schema.TAKEOFF_STATES))).split(",")
@@ -163,4 +180,5 @@ def load_flight(path: str | os.PathLike, allow_truncated: bool = False) -> Fligh
         takeoff_states=takeoff_states,
         mode_names=modes,
         waypoints=waypoints,
+        actions=actions,
     )

@@ -4,7 +4,7 @@ Use (from the control task; every call returns at once and never raises)::
 
     rec = from_log_config(cfg.log)  # None when log.flight_log_dir is not set, else:
     rec = FlightRecorder("/var/log/offboardd", max_files=50, max_total_bytes=2_000_000_000)
-    rec.start_flight(params, {"profile": "sim", "vehicle": "sihsim_quadx"})  # engage
+    rec.start_flight(params, {"profile": "sim", "vehicle": "sihsim_quadx"}, controller)  # engage
     # each tick, after controller.update():
     rec.record_tick(t_mono_s, state, inputs, dt_s, output,
                     TickTiming(jitter_s=..., state_age_s=..., compute_s=...,
@@ -14,6 +14,7 @@ Use (from the control task; every call returns at once and never raises)::
     rec.event("failsafe", reason="position_stale", age_s=0.41)  # marked in plots
     rec.params_changed(t_mono_s, new_params)   # after controller.set_params(new_params)
     rec.controller_reset(t_mono_s)             # after controller.reset()
+    rec.controller_state(t_mono_s, controller) # after any other change (restart in the air)
     rec.end_flight()                           # release / landed
     rec.close()                                # at shutdown (waits up to timeout_s)
 
@@ -21,9 +22,9 @@ Times (``t_mono_s``) are seconds on the recorder's ``clock`` (``time.monotonic``
 the same clock as asyncio's loop.time()): the file header takes its start time from it at
 ``start_flight``, and ULog tools measure the log's duration from there.
 
-For replay to reproduce a flight exactly, the controller must start the file fresh:
-construct or ``reset()`` it right before ``start_flight`` (or call ``controller_reset``), and
-report every ``set_params``/``reset`` made while a file is open.
+For replay to reproduce a flight exactly, pass the controller to ``start_flight`` (its state
+is stored in the file: see ``snapshot``) and report every change made to it other than by
+``update`` while a file is open: ``params_changed``, ``controller_reset``, ``controller_state``.
 
 How it never stalls the loop: each call packs its record into bytes on the caller (tens of
 microseconds, see bench/flightlog_record.py) and puts them on an unbounded SimpleQueue whose
@@ -46,6 +47,7 @@ at the first such tick, closed by ``start_flight``).
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import math
 import os
 import queue
@@ -61,7 +63,7 @@ import structlog
 from daemon import __version__
 from daemon.control.params import ControlParams, to_px4
 from daemon.control.types import ControlInput, ControlOutput, VehicleState
-from daemon.flightlog import schema, ulog
+from daemon.flightlog import schema, snapshot, ulog
 
 FILE_RE = re.compile(r"^offboardd-\d{8}-\d{6}-\d{3}(-standby)?\.ulg$")
 _SYNC_EVERY_S = 1.0  # sync message + flush: a crash loses at most about this much
@@ -158,6 +160,8 @@ class FlightRecorder:
         self._in_flight = False
         self._seq = 0
         self._params: ControlParams | None = None
+        self._controller: Any = None
+        self._snapshot_error_reported = False
         self._meta: dict[str, Any] = {}
         self._inputs = schema.InputEncoder()
         self._outputs = schema.OutputEncoder()
@@ -177,10 +181,15 @@ class FlightRecorder:
 
     # ---------------------------------------------------------------- public API (caller side)
 
-    def start_flight(self, params: ControlParams, meta: Mapping[str, Any] | None = None) -> None:
-        """Close any open file and start a new flight log with these gains and metadata."""
+    def start_flight(self, params: ControlParams, meta: Mapping[str, Any] | None = None, controller: Any = None) -> None:
+        """Close any open file and start a new flight log with these gains and metadata.
+
+        Give the controller so that its state is stored and replay starts from it (it is also
+        remembered for standby files)."""
         self._params = params
         self._meta = dict(meta or {})
+        if controller is not None:
+            self._controller = controller
         self._open_file(standby=False)
 
     def end_flight(self) -> None:
@@ -278,7 +287,34 @@ class FlightRecorder:
         """The controller was reset(); replay resets it before the next recorded tick."""
         if self._closed or not self._file_id or self._failed_id == self._file_id:
             return
-        self._q.put(("data", self._file_id, self._data(schema.CONTROL_RESET, (schema.us(t_mono_s), self._seq))))
+        msg = self._data(schema.CONTROL_RESET, (schema.us(t_mono_s), self._seq))
+        msg += ulog.info(schema.RESET_INFO_KEY, json.dumps({"seq": self._seq}))
+        self._q.put(("data", self._file_id, msg))
+
+    def controller_state(self, t_mono_s: float, controller: Any) -> None:
+        """Store the controller's whole state (after the service changed it other than by
+        update/set_params/reset, e.g. an in-air restart); replay restores it before the next
+        tick. Costs a few hundred microseconds: call it on such events, not every tick."""
+        self._controller = controller
+        if self._closed or not self._file_id or self._failed_id == self._file_id:
+            return
+        msg = self._state_info(controller, self._seq)
+        if msg:
+            msg += ulog.logged_string("info", schema.us(t_mono_s), event_text("controller_state", {"seq": self._seq}))
+            self._q.put(("data", self._file_id, msg))
+
+    def _state_info(self, controller: Any, seq: int) -> bytes:
+        try:
+            text = json.dumps({"seq": seq, **snapshot.snapshot(controller)})
+            if len(text) > 60_000:
+                raise snapshot.SnapshotError(f"{len(text)} bytes, more than a ULog message holds")
+            return ulog.info(schema.STATE_INFO_KEY, text)
+        except (snapshot.SnapshotError, ValueError, TypeError) as exc:
+            if not self._snapshot_error_reported:
+                self._snapshot_error_reported = True
+                self._log.warning("flight_log_no_controller_state", error=str(exc),
+                                  note="replay will start from a fresh controller")
+            return b""
 
     def _put_extra(self, payload: bytes) -> None:
         # events: a looser bound than ticks (they are rare and matter more), but still a
@@ -377,6 +413,8 @@ class FlightRecorder:
         if self._params is not None:
             parts.append(ulog.info(schema.PARAMS_INFO_KEY, schema.params_json(self._params, 0)))
             parts.extend(ulog.parameter(n, float(v)) for n, v in to_px4(self._params).items())
+        if self._controller is not None:
+            parts.append(self._state_info(self._controller, 0))
         parts.extend(ulog.format_message(fmt) for fmt in schema.TOPICS)
         parts.extend(ulog.add_logged(self._IDS[fmt.name], fmt.name) for fmt in schema.TOPICS)
         return b"".join(parts)

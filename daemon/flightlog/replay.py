@@ -19,8 +19,8 @@ from typing import Any, Callable
 import numpy as np
 
 from daemon.control.params import ControlParams, to_px4
-from daemon.flightlog import schema
-from daemon.flightlog.reader import FlightLog
+from daemon.flightlog import schema, snapshot
+from daemon.flightlog.reader import FlightLog, FlightLogError
 
 # |replayed - flown| <= ABS_TOL + REL_TOL * |flown|: "identical to float rounding"
 ABS_TOL = 1e-9
@@ -101,10 +101,18 @@ def replay(
     logged_rows: list[int] = []
     missing = 0
     for tick in flight.ticks():
-        if follow_changes and tick.seq in flight.param_changes:
-            ctrl.set_params(flight.param_changes[tick.seq])
-        if tick.seq in flight.resets:
-            ctrl.reset()
+        for kind, payload in flight.actions.get(tick.seq, ()):
+            if kind == "params" and follow_changes:
+                ctrl.set_params(payload)
+            elif kind == "reset":
+                ctrl.reset()
+            elif kind == "state":
+                try:
+                    snapshot.restore(ctrl, payload)
+                except snapshot.SnapshotError as exc:
+                    raise FlightLogError(flight.path, -1, f"tick {tick.seq}: controller state: {exc}") from None
+                if not follow_changes:  # what-if gains: the flown state, then the new gains
+                    ctrl.set_params(used)
         if tick.inputs is None:
             continue
         out = ctrl.update(tick.state, tick.inputs, tick.dt_s)

@@ -109,6 +109,8 @@ MODE_NAMES = tuple(m.value for m in Mode)
 AUTO_KINDS = ("none", "takeoff", "land", "waypoints", "follow")
 TAKEOFF_STATES = ("disarmed", "spoolup", "ready_for_takeoff", "rampup", "flight")
 PARAMS_INFO_KEY = "offboardd_params"
+STATE_INFO_KEY = "offboardd_controller_state"  # {"seq": N, "class": ..., "state": ...}
+RESET_INFO_KEY = "offboardd_reset"  # {"seq": N}
 
 _NAN3 = (math.nan,) * 3
 

@@ -149,17 +149,20 @@ def body_z(q: np.ndarray) -> np.ndarray:
 def fly(recorder: FlightRecorder, factory: Callable[[ControlParams], Any], params: ControlParams,
         n: int = 240, dt: float = 0.02, changed: ControlParams | None = None,
         vehicle: str = "acc", script_fn: Callable[[int, float], ControlInput] | None = None,
-        at: dict[str, int] | None = None) -> list[ControlOutput]:
+        at: dict[str, int] | None = None, engage_at: int = 0, give_controller: bool = False,
+        poke: Callable[[Any], None] | None = None, log_poke: bool = True) -> list[ControlOutput]:
     """Fly n ticks closed loop while recording; returns the outputs flown.
 
     vehicle "acc": a point mass doing the acceleration setpoint (for ToyController);
     "attitude": a point mass under the commanded attitude and collective thrust (hover
     thrust = params.hover_thrust), gravity, drag and a ground at z = 0 (for the real law).
+    Recording starts at tick engage_at (the controller has been flying before: pass it to
+    start_flight with give_controller); at["poke"] the service-like ``poke(ctrl)`` changes
+    the controller behind the law's back, reported with controller_state if log_poke.
     """
     script_fn = script_fn or script
     at = {**AT, **(at or {})}
     ctrl = factory(params)
-    recorder.start_flight(params, {"profile": "test", "vehicle": "pointmass"})
     pos, vel = np.zeros(3), np.zeros(3)
     q = np.array([1.0, 0.0, 0.0, 0.0])
     xy_reset = 0
@@ -167,6 +170,14 @@ def fly(recorder: FlightRecorder, factory: Callable[[ControlParams], Any], param
     t0 = 1000.0
     for i in range(n):
         t = t0 + i * dt
+        if i == engage_at:
+            # before this the recorder has no file open and ignores every call
+            recorder.start_flight(getattr(ctrl, "params", params), {"profile": "test", "vehicle": "pointmass"},
+                                  ctrl if give_controller else None)
+        if poke is not None and i == at.get("poke"):
+            poke(ctrl)
+            if log_poke:
+                recorder.controller_state(t, ctrl)
         if i == at["estimator_reset"]:  # estimator reset: the estimate jumps, the counter changes
             pos = pos + np.array([0.5, -0.3, 0.0])
             xy_reset += 1

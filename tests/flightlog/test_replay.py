@@ -174,3 +174,62 @@ def test_ticks_dropped_by_a_stalled_writer_leave_a_gap_that_replay_reports(tmp_p
     assert result.identical  # up to the gap; after it the toy's integrator has missed updates
     assert any(d.first_seq is not None and d.first_seq >= result.first_gap_seq for d in result.diffs)
     assert f"{dropped} ticks missing from the log" in summary(result)
+
+
+AT_LATE = {"estimator_reset": 560, "gains": 620, "failsafe": 700, "controller_reset": 10_000, "poke": 650}
+
+
+def _restart_in_air(c) -> None:
+    """What the service does to restart the law in the air (app._restart_controller)."""
+    c._pc.reset_integral()
+    c._mode = None
+    c._vel_prev = None
+
+
+@pytest.mark.parametrize("give_controller", [True, False], ids=["state-stored", "no-state"])
+def test_a_flight_engaged_in_the_air_replays_exactly_only_with_the_controller_state(tmp_path, give_controller):
+    from daemon.control.controller import PositionController
+
+    rec = FlightRecorder(tmp_path)
+    params = ControlParams()
+    fly(rec, PositionController, params, n=N_REAL, vehicle="attitude", script_fn=script_real, at=AT_LATE,
+        changed=dataclasses.replace(params, xy_vel_p_acc=2.2), engage_at=500, give_controller=give_controller,
+        poke=_restart_in_air)
+    assert rec.close()
+    (path,) = tmp_path.glob("*.ulg")
+    flight = load_flight(path)
+    assert flight.n_ticks == N_REAL - 500
+    result = replay(flight)
+    if give_controller:
+        assert [k for k, _ in flight.actions[0]] == ["state"]
+        assert [k for k, _ in flight.actions[650 - 500]] == ["state"]
+        assert result.identical, summary(result)
+    else:  # a fresh controller would spool up on the ground: nothing like what was flown
+        assert not result.identical
+
+
+def test_an_unreported_change_to_the_controller_fails_the_check(tmp_path):
+    from daemon.control.controller import PositionController
+
+    rec = FlightRecorder(tmp_path)
+    fly(rec, PositionController, ControlParams(), n=N_REAL, vehicle="attitude", script_fn=script_real,
+        at=AT_LATE, engage_at=500, give_controller=True, poke=_restart_in_air, log_poke=False)
+    assert rec.close()
+    (path,) = tmp_path.glob("*.ulg")
+    result = replay(load_flight(path))
+    assert not result.identical
+    assert min(d.first_seq for d in result.diffs if d.first_seq is not None) == 650 - 500
+
+
+def test_replay_with_other_gains_starts_from_the_flown_state(tmp_path):
+    from daemon.control.controller import PositionController
+
+    rec = FlightRecorder(tmp_path)
+    fly(rec, PositionController, ControlParams(), n=N_REAL, vehicle="attitude", script_fn=script_real,
+        at=AT_LATE, engage_at=500, give_controller=True)
+    assert rec.close()
+    (path,) = tmp_path.glob("*.ulg")
+    result = replay(load_flight(path), dataclasses.replace(ControlParams(), xy_p=1.5))
+    by = {d.name: d for d in result.diffs}
+    assert by["vel_sp_ned"].n_differ > 0
+    assert by["takeoff_state"].n_differ == 0  # still flying: the replay did not restart the takeoff
