@@ -136,47 +136,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="ctl_command", metavar="COMMAND", required=True,
                                 parser_class=type(parser))
 
-    p = sub.add_parser("status", help="print the daemon's state (supervisor, mode, position, setpoint, loop figures)")
+    p = sub.add_parser("status", help="print the daemon's state (supervisor, mode, position, setpoint, loop figures)", description="print the daemon's state (supervisor, mode, position, setpoint, loop figures)")
     p.add_argument("--json", action="store_true", help="print the raw JSON state")
     p.add_argument("--watch", action="store_true", help="repeat until interrupted (Ctrl-C)")
     p.add_argument("--interval", type=_positive, default=1.0, metavar="S", help="--watch period (default 1 s)")
 
-    p = sub.add_parser("engage", help="take control in MODE (the vehicle must be armed, position valid)")
+    p = sub.add_parser("engage", help="take control in MODE (the vehicle must be armed, position valid)", description="take control in MODE (the vehicle must be armed, position valid)")
     p.add_argument("mode", type=_mode, metavar="MODE", help=" | ".join(ENGAGE_MODES))
 
-    p = sub.add_parser("takeoff", help="climb ALT metres above where the takeoff begins")
+    p = sub.add_parser("takeoff", help="climb ALT metres above where the takeoff begins", description="climb ALT metres above where the takeoff begins")
     p.add_argument("alt", type=_finite, nargs="?", metavar="ALT", help="metres (default: the profile's MIS_TAKEOFF_ALT)")
 
-    p = sub.add_parser("goto", help="fly to N E D (metres, local NED; d < 0 is up)")
+    p = sub.add_parser("goto", help="fly to N E D (metres, local NED; d < 0 is up)", description="fly to N E D (metres, local NED; d < 0 is up)")
     for name in ("n", "e", "d"):
         p.add_argument(name, type=_finite, metavar=name.upper(), help=_ARG_HELP[name])
     p.add_argument("--yaw", type=_finite, metavar="DEG", help="heading at the target (default: keep heading)")
 
-    p = sub.add_parser("velocity", help="fly velocity VN VE VD (m/s, NED) for a limited time")
+    p = sub.add_parser("velocity", help="fly velocity VN VE VD (m/s, NED) for a limited time", description="fly velocity VN VE VD (m/s, NED) for a limited time")
     for name in ("vn", "ve", "vd"):
         p.add_argument(name, type=_finite, metavar=name.upper(), help=_ARG_HELP[name])
     p.add_argument("--yaw-rate", type=_finite, metavar="DEG/S", help="yaw rate (default: hold heading)")
     p.add_argument("--for", dest="for_s", type=_positive, metavar="S",
                    help="time to live (default: the daemon's failsafe.setpoint_ttl_s); then it holds")
 
-    sub.add_parser("hold", help="hold position (stay engaged)")
-    sub.add_parser("land", help="land where it is")
-    sub.add_parser("release", help="stop commanding and leave the vehicle in PX4's Hold")
+    sub.add_parser("hold", help="hold position (stay engaged)", description="hold position (stay engaged)")
+    sub.add_parser("land", help="land where it is", description="land where it is")
+    sub.add_parser("release", help="stop commanding and leave the vehicle in PX4's Hold", description="stop commanding and leave the vehicle in PX4's Hold")
 
-    p = sub.add_parser("profile", help="switch to gain profile NAME (applied without a bump)")
+    p = sub.add_parser("profile", help="switch to gain profile NAME (applied without a bump)", description="switch to gain profile NAME (applied without a bump)")
     p.add_argument("name", metavar="NAME", help="a built-in (px4_default, sim, sitl_sih_quadx, sitl_x500) or one from the config")
 
-    p = sub.add_parser("sticks", help="virtual sticks for MANUAL/ALTCTL/POSCTL")
+    p = sub.add_parser("sticks", help="virtual sticks for MANUAL/ALTCTL/POSCTL", description="virtual sticks for MANUAL/ALTCTL/POSCTL")
     for name in ("roll", "pitch", "yaw"):
         p.add_argument(name, type=_finite, metavar=name.upper(), help=_ARG_HELP[name])
     p.add_argument("throttle", type=_finite, metavar="THROTTLE", help="0..1 (0.5 = hold altitude)")
 
-    p = sub.add_parser("waypoints", help="fly the points in FILE (YAML or CSV, see above)")
+    p = sub.add_parser("waypoints", help="fly the points in FILE (YAML or CSV, see above)", description="fly the points in FILE (YAML or CSV, see above)")
     p.add_argument("file", metavar="FILE", help="waypoint file, read by this client (*.csv or YAML)")
     p.add_argument("--speed", type=_positive, metavar="M/S", help="cruise speed (overrides the file)")
     p.add_argument("--radius", type=_positive, metavar="M", help="acceptance radius (overrides the file)")
 
-    p = sub.add_parser("follow", help="follow-target update: target position N E D and velocity VN VE VD")
+    p = sub.add_parser("follow", help="follow-target update: target position N E D and velocity VN VE VD", description="follow-target update: target position N E D and velocity VN VE VD")
     for name in ("n", "e", "d", "vn", "ve", "vd"):
         p.add_argument(name, type=_finite, metavar=name.upper(), help="target " + _ARG_HELP[name])
     p.add_argument("--offset", type=_finite, nargs=3, metavar=("N", "E", "D"), help="offset from the target, m")
