@@ -338,7 +338,11 @@ class App:
     def _observation(self, snap: tm.Snapshot, state: VehicleState | None, out: ControlOutput | None, finite: bool, now: float) -> S.Observation:
         pos = tuple(float(x) for x in snap.odom.pos_ned) if snap.odom is not None else (math.nan,) * 3
         tracking = math.nan
-        if out is not None and state is not None and self.source is not None and self.source.kind in ("hold", "goto", "waypoints", "follow"):
+        # Tracking error against a setpoint that stands still (or a followed target): during a
+        # takeoff ramp or on the way to a waypoint, the law's setpoint is the goal, not a track.
+        kind = self.source.kind if self.source is not None else None
+        tracked = kind in ("hold", "follow") or (kind in ("goto", "waypoints", "takeoff") and out is not None and out.auto_done)
+        if out is not None and state is not None and tracked:
             sp = np.asarray(out.pos_sp_ned, dtype=float)
             if np.all(np.isfinite(sp)) and np.all(np.isfinite(state.pos_ned)):
                 tracking = float(np.linalg.norm(sp - state.pos_ned))
@@ -376,8 +380,7 @@ class App:
             if isinstance(a, S.Log):
                 getattr(log, a.level)(a.event, **a.fields)
             elif isinstance(a, S.ResetController):
-                self.controller.reset()
-                self._t_ctrl = None
+                self._restart_controller(a.reason)
             elif isinstance(a, S.SetMode):
                 self._on_set_mode(a)
             elif isinstance(a, S.Arm):
@@ -387,6 +390,31 @@ class App:
             elif isinstance(a, S.CommandFallback):
                 self._commanding_flag = self.sv.commanding
                 self._spawn(self._do_fallback(a.kind, a.reason), f"fallback-{a.kind}")
+
+    def _in_air(self) -> bool:
+        snap, out = self.last_snap, self.last_out
+        if snap is None or not snap.armed:
+            return False
+        return snap.landed_state in ("IN_AIR", "LANDING", "TAKING_OFF") or (out is not None and not out.landed)
+
+    def _restart_controller(self, reason: str) -> None:
+        """Reset the law: fully on the ground; in the air only integrators, held setpoints and
+        filters. ``PositionController.reset()`` means "disarmed on the ground": after it, a law
+        engaged in flight would spool down as if before a takeoff and drop the vehicle."""
+        self._t_ctrl = None
+        if not self._in_air() or reason == "arming_edge":
+            self.controller.reset()
+            return
+        restart = getattr(self.controller, "restart_in_air", None)
+        if callable(restart):
+            restart()
+            return
+        # Until the law has an API for it: the same effect through its documented parts
+        # (PositionControl.reset_integral) and its mode-entry rule (a mode change holds here).
+        c: Any = self.controller
+        c._pc.reset_integral()
+        c._mode = None
+        c._vel_prev = None
 
     def _on_set_mode(self, a: S.SetMode) -> None:
         # Bumpless: the new mode starts from where the vehicle is now (position hold / centred

@@ -278,6 +278,9 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
         return f"position sample stale ({obs.pos_age_s:.2f} s old)"
     if not obs.healthy:
         return "vehicle not healthy (local position not ok)"
+    for axis, i, rng in (("north", 0, limits.geofence_north_m), ("east", 1, limits.geofence_east_m), ("down", 2, limits.geofence_down_m)):
+        if _outside(obs.pos_ned[i], rng) > 0.0:
+            return f"outside the geofence ({axis} {obs.pos_ned[i]:.2f} m not in [{rng[0]}, {rng[1]}])"  # type: ignore[index]
     return None
 
 

@@ -239,6 +239,13 @@ def test_geofence_box_and_height():
     assert r.sv.state == S.State.ENGAGED
 
 
+def test_engage_refused_outside_geofence():
+    r = Run(S.Limits(geofence_down_m=(-4.0, 5.0)))
+    r.tick(pos_ned=(0.0, 0.0, -4.5))
+    st = r.ev(S.EngageRequest(Mode.OFFBOARD))
+    assert st.error and "geofence" in st.error and r.sv.state == S.State.STANDBY
+
+
 def test_tracking_error_must_persist():
     r = Run(S.Limits(tracking_error_max_m=2.0, tracking_error_time_s=1.0)).engaged()
     for _ in range(40):  # 0.8 s over the bound

@@ -1,0 +1,104 @@
+"""Failsafe triggers injected through the simulated vehicle, end to end.
+
+Each case: inject the fault while the daemon flies, wait (bounded in sim time) until the
+vehicle is in Hold (or Land), check no crash and the named reason, remove the fault and engage
+again: the daemon keeps running and can fly again. The sim time from injection to PX4's mode
+change is printed (``fs_times``) and bounded per case.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from daemon.service import supervisor as S
+from tests.service.harness import HOLD, daemon_with_sim
+
+pytestmark = pytest.mark.timeout(300)
+
+LAND = "AUTO_LAND"
+
+
+async def _case(h, name, inject, clear, reason, bound_s, want_mode=HOLD, reengage=True, times=None):
+    t0 = (await h.truth())["t_s"]
+    await inject()
+    tr = await h.wait_truth(lambda t: t["mode"] == want_mode, bound_s)
+    dt = tr["t_s"] - t0
+    await h.until_state(lambda a: a.sv.last_failsafe is not None and a.sv.last_failsafe.t_s >= 0 and not a.sv.commanding, 5.0)
+    fs = h.app.sv.last_failsafe
+    print(f"fs_times {name}: reason={fs.reason} value={fs.value:.3f} bound={fs.bound} -> {tr['mode']} after {dt:.2f} s sim")
+    if times is not None:
+        times[name] = round(dt, 2)
+    assert fs.reason in ((reason,) if isinstance(reason, str) else reason), (name, fs)
+    assert not tr["crashed"]
+    if clear is not None:
+        await clear()
+    if reengage:
+        await h.sleep_sim(1.0)
+        await h.wait_truth(lambda t: sum(v * v for v in t["vel_ned"]) < 0.04, 15.0)  # Hold has braked
+        await h.until_state(lambda a: a.last_snap is not None and a.last_snap.connected and a.last_snap.odom_age_s < 0.2 and a.last_snap.link_age_s < 1.5, 10.0)
+        await h.ok("engage", mode="OFFBOARD")
+        await h.until_state(lambda a: a.sv.state == S.State.ENGAGED, 8.0)
+        await h.sleep_sim(1.0)
+        assert (await h.truth())["mode"] == "OFFBOARD"
+
+
+CONFIG = """
+failsafe:
+  link_lost_s: 1.0
+  tilt_max_deg: 20
+  geofence:
+    down_m: [-4.0, 5.0]
+"""
+
+
+def test_recoverable_failsafes():
+    times: dict[str, float] = {}
+
+    async def main():
+        async with daemon_with_sim(CONFIG) as h:
+            await h.takeoff(2.0)
+            await _case(h, "position_stale", lambda: h.inject("position_stop", on=True), lambda: h.inject("position_stop", on=False), "position_stale", 1.5, times=times)
+            await _case(h, "reset_jump", lambda: h.inject("estimate_jump", dn=4.0, de=0.0, dd=0.0, count_reset=True), None, "reset_jump", 1.0, times=times)
+            await _case(h, "link_lost", lambda: h.inject("heartbeat_stop", on=True), lambda: h.inject("heartbeat_stop", on=False), "link_lost", 2.0, times=times)
+            # whole link down: our Hold cannot arrive; PX4's own offboard loss (COM_OBL_RC_ACT=5) holds
+            await _case(h, "link_drop", lambda: h.inject("link_drop", on=True), lambda: h.inject("link_drop", on=False), ("position_stale", "attitude_stale"), 2.0, times=times)
+            assert h.app.sv.state == S.State.ENGAGED
+            # tilt: a hard acceleration tilts beyond 20 deg
+            await _case(h, "tilt", lambda: h.ok("velocity", vn=6.0, ve=0.0, vd=0.0, ttl_s=5.0), None, "tilt", 4.0, times=times)
+            assert h.app.sv.state == S.State.ENGAGED
+            # geofence: climb through the ceiling at 4 m; Hold overshoots a little, and engaging
+            # outside the fence is refused
+            await _case(h, "geofence", lambda: h.ok("velocity", vn=0.0, ve=0.0, vd=-1.0, ttl_s=10.0), None, "geofence_down", 6.0, times=times, reengage=False)
+            await h.wait_truth(lambda t: sum(v * v for v in t["vel_ned"]) < 0.04, 15.0)
+            if h.app.last_snap.odom.pos_ned[2] < -4.0:
+                rep = await h.ctl("engage", mode="OFFBOARD")
+                assert not rep["ok"] and "geofence" in rep["error"]
+            assert h.app.sv.state == S.State.FAILSAFE and (await h.truth())["mode"] == HOLD
+    asyncio.run(main())
+    print("fs_times", times)
+
+
+def test_tracking_error_then_battery_low_lands():
+    times: dict[str, float] = {}
+    config = """
+failsafe:
+  tracking_error_max_m: 1.0
+  tracking_error_time_s: 0.5
+"""
+
+    async def main():
+        async with daemon_with_sim(config, params={"BAT_EMERGEN_THR": 0.0}) as h:
+            await h.takeoff(2.0)
+            # a strong wind gust pushes the vehicle off its hold point for longer than allowed
+            await _case(h, "tracking", lambda: h.inject("wind", n=0.0, e=9.0, d=0.0), lambda: h.inject("wind", n=0.0, e=0.0, d=0.0), "tracking_error", 8.0, times=times)
+            # battery empty -> our land (the sim's own emergency threshold is set to 0 so that
+            # it is the daemon's trigger that acts, not PX4's battery failsafe)
+            await _case(h, "battery", lambda: h.inject("battery_kill"), None, "battery_low", 8.0, want_mode=LAND, reengage=False, times=times)
+            tr = await h.wait_truth(lambda t: t["on_ground"], 40.0)
+            assert not tr["crashed"]
+            rep = await h.ctl("status")
+            assert rep["ok"] and rep["state"]["last_failsafe"]["reason"] == "battery_low"
+    asyncio.run(main())
+    print("fs_times", times)
