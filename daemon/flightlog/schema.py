@@ -12,7 +12,9 @@ daemon's monotonic clock) and ``seq`` (tick number within the file):
 - ``loop_timing``     jitter, state age, compute time, overruns, log records dropped so far
 
 and, when they happen: ``auto_waypoint`` (the points of a new Waypoints task, one message per
-point), ``control_reset`` (the controller was reset before tick ``seq``). Supervisor state
+point), ``control_reset`` (the controller was reset before tick ``seq``; also the info key
+``offboardd_reset``), and the info key ``offboardd_controller_state`` (the controller's whole
+state, see ``snapshot``, restored by replay before tick ``seq``). Supervisor state
 changes, mode changes and failsafe events are logged strings ('L' messages:
 ``"<kind> key=value ..."``). The gains are ULog parameters under their PX4 names (float, for
 PX4's tools) and, exactly, as JSON in the info key ``offboardd_params`` (SI field values with
@@ -185,9 +187,13 @@ class InputEncoder:
             self._last.pop(slot, None)
             return 0
         last = self._last.get(slot)
-        # compare values as bytes-equal floats: NaN == NaN here (repr), unlike tuple ==
-        if last is not None and last[0] is obj and repr(last[1]) == repr(values):
-            return last[2]
+        if last is not None and last[0] is obj:
+            # frozen and holding only tuples/floats: the same object has the same values
+            if isinstance(obj, (Sticks, Takeoff, Land, Waypoints)):
+                return last[2]
+            # may hold numpy arrays, mutable in place: compare values (repr: NaN == NaN)
+            if repr(last[1]) == repr(values):
+                return last[2]
         seq = self._next
         self._next += 1
         self._last[slot] = (obj, values, seq)
