@@ -419,8 +419,8 @@ def build(v: Vehicle, link: MavlinkLink, name: str) -> Any | None:
         return mav.attitude_quaternion_encode(ms, float(q[0]), float(q[1]), float(q[2]), float(q[3]),
                                               float(w[0]), float(w[1]), float(w[2]), (0, 0, 0, 0))
     if name == "LOCAL_POSITION_NED":
-        if t < c.boot.local_position_s:
-            return None
+        if t < c.boot.local_position_s or not e.pos_valid:
+            return None  # PX4 sends it only while xy and v_xy are valid
         p, vel = e.pos_ned, e.vel_ned
         m = mav.local_position_ned_encode(ms, float(p[0]), float(p[1]), float(p[2]),
                                           float(vel[0]), float(vel[1]), float(vel[2]))
@@ -442,8 +442,8 @@ def build(v: Vehicle, link: MavlinkLink, name: str) -> Any | None:
         link.frozen[name] = m
         return m
     if name == "GLOBAL_POSITION_INT":
-        if t < c.boot.armable_s or c.home_ned is None:
-            return None
+        if t < c.boot.armable_s or c.home_ned is None or not e.pos_valid:
+            return None  # no vehicle_global_position without a valid estimate
         p, vel = e.pos_ned, e.vel_ned
         lat, lon, alt = _lat_lon_alt(v, p)
         rel = -(float(p[2]) - float(c.home_ned[2]))

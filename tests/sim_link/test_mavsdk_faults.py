@@ -113,11 +113,14 @@ def test_link_and_estimator_faults_on_the_ground() -> None:
                 o = await collect_for(d, d.direct.subscribe_message("ODOMETRY"), 0.3, direct_fields)
                 assert abs(o[-1]["x"] - x1 + 1.0) < 0.3 and o[-1]["reset_counter"] == r1
 
-                # estimate invalid: health says so and arming is refused
+                # estimate invalid: health says so, LOCAL_POSITION_NED stops (as PX4 does
+                # without xy_valid), arming is refused
                 c.inject("estimate_invalid")
                 async def pos_bad() -> bool:
                     return not (await d.tel.health()).is_local_position_ok
                 await d.wait("local position not ok", pos_bad, 3)
+                pos = await collect_for(d, d.tel.subscribe_position_velocity_ned(), 0.5)
+                assert pos == []
                 with pytest.raises(ActionError) as err:
                     await d.action.arm()
                 assert err.value.result == ActionResult.COMMAND_DENIED
