@@ -23,7 +23,7 @@ connection:
 
 control:
   rate_hz: 50.0                  # control loop rate, 10..250 Hz
-  # Gain profile flown: a built-in (px4_default, sim, sitl_sih_quadx, sitl_x500) or one defined
+  # Gain profile flown: a built-in (px4_default, sim, sim_x500, sitl_sih_quadx, sitl_x500) or one defined
   # under `profiles:` below. `offboardd run --profile NAME` and `offboardd ctl profile NAME`
   # override it.
   profile: sim
@@ -99,6 +99,7 @@ log:
 # The built-in profiles ship inside the installed package (daemon/profiles/*.yaml):
 #   px4_default     PX4's defaults
 #   sim             the built-in simulated vehicle (sihsim_quadx model: hover 0.49, drag 1.0)
+#   sim_x500        the built-in simulated vehicle's x500 model (hover 0.65, drag 0.3)
 #   sitl_sih_quadx  PX4 SITL SIH quadrotor X (same numbers)
 #   sitl_x500       PX4 SITL Gazebo x500 (hover 0.60)
 # A profile here may `extends:` another (a built-in or one of these) and changes only what it

@@ -164,7 +164,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub.add_parser("release", help="stop commanding and leave the vehicle in PX4's Hold", description="stop commanding and leave the vehicle in PX4's Hold")
 
     p = sub.add_parser("profile", help="switch to gain profile NAME (applied without a bump)", description="switch to gain profile NAME (applied without a bump)")
-    p.add_argument("name", metavar="NAME", help="a built-in (px4_default, sim, sitl_sih_quadx, sitl_x500) or one from the config")
+    p.add_argument("name", metavar="NAME", help="a built-in (px4_default, sim, sim_x500, sitl_sih_quadx, sitl_x500) or one from the config")
 
     p = sub.add_parser("sticks", help="virtual sticks for MANUAL/ALTCTL/POSCTL", description="virtual sticks for MANUAL/ALTCTL/POSCTL")
     for name in ("roll", "pitch", "yaw"):

@@ -39,7 +39,7 @@ def test_builtin_defaults_are_the_documented_ones():
     assert cfg.failsafe.position_stale_s == 0.3
     assert cfg.failsafe.attitude_stale_s == 0.3
     assert cfg.socket.path is None
-    assert set(cfg.profiles) == {"px4_default", "sim", "sitl_sih_quadx", "sitl_x500"}
+    assert set(cfg.profiles) == {"px4_default", "sim", "sim_x500", "sitl_sih_quadx", "sitl_x500"}
 
 
 def test_config_is_frozen_and_profiles_read_only():
@@ -60,6 +60,8 @@ def test_builtin_profiles_values():
     x500 = cfg.params("sitl_x500")
     assert x500.hover_thrust == pytest.approx(0.60)  # PX4's 4001_gz_x500 airframe value
     assert x500.drag_lin_xy == 0.0
+    sim_x500 = cfg.params("sim_x500")
+    assert sim_x500.hover_thrust == pytest.approx(0.65) and sim_x500.drag_lin_xy == pytest.approx(0.3)
     assert cfg.params() is cfg.profiles["sim"]  # None -> control.profile
 
 
@@ -409,7 +411,7 @@ def test_profiles_ship_inside_an_installed_package(tmp_path):
     )
     subprocess.run([sys.executable, "-W", "ignore", "-c", build], cwd=src, check=True, capture_output=True, timeout=120)
     assert sorted(p.name for p in (out / "daemon" / "profiles").glob("*.yaml")) == [
-        "px4_default.yaml", "sim.yaml", "sitl_sih_quadx.yaml", "sitl_x500.yaml"]
+        "px4_default.yaml", "sim.yaml", "sim_x500.yaml", "sitl_sih_quadx.yaml", "sitl_x500.yaml"]
     probe = ("import daemon, daemon.config as c; cfg = c.load_config(None); "
              "print(daemon.__file__); print(sorted(cfg.profiles)); print(cfg.params('sitl_x500').hover_thrust)")
     env = dict(os.environ, PYTHONPATH=str(out))
@@ -417,7 +419,7 @@ def test_profiles_ship_inside_an_installed_package(tmp_path):
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].startswith(str(out))  # the built copy, not the source tree
-    assert lines[1] == "['px4_default', 'sim', 'sitl_sih_quadx', 'sitl_x500']"
+    assert lines[1] == "['px4_default', 'sim', 'sim_x500', 'sitl_sih_quadx', 'sitl_x500']"
     assert float(lines[2]) == pytest.approx(0.6)
 
 
