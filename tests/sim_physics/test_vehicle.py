@@ -39,6 +39,22 @@ def test_sitting_on_the_ground_is_stable_for_10s(armed):
     assert max(q.truth.motors) < 0.05
 
 
+def test_a_landing_in_wind_ends_level_on_its_feet():
+    """SIH's ground handles forces only, so a vehicle that touched down tilted stayed tilted
+    (PX4 SITL rested at up to 6 deg); ours stands level and still."""
+    q = F.airborne(seed=2)
+    q.set_wind(3.0, 0.0)
+    q.fly_land()
+    F.run_until(q, lambda v: v.landed, 30.0)
+    q.set_armed(False)
+    q.run(1.0)
+    tr = q.truth
+    assert not tr.crashed and tr.on_ground
+    assert _tilt_deg(tr.q_ned_frd) < 1e-6 and tr.omega_frd == (0.0, 0.0, 0.0)
+    q.run(5.0)  # the wind keeps blowing; it does not slide
+    assert q.truth.pos_ned == tr.pos_ned
+
+
 def test_dropped_from_5m_is_a_crash_and_does_not_fall_through_the_floor():
     q = F.airborne(seed=2)
     q.set_armed(False)  # motors off in the air
@@ -122,13 +138,22 @@ def test_weak_motor_is_compensated_by_the_controller():
     assert tr.motors[2] > max(others)  # it works harder to give the same thrust
 
 
-def test_wind_pushes_an_attitude_hover_and_hold_leans_into_it():
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_wind_pushes_an_attitude_hover_downwind(axis):
     q = F.airborne(seed=6)
-    e0 = q.truth.pos_ned[1]
-    q.set_wind(0.0, 4.0)  # air moving east at 4 m/s
+    p0 = q.truth.pos_ned
+    w = [0.0, 0.0, 0.0]
+    w[axis] = 4.0 if axis < 2 else 1.0  # air moving north / east / down
+    q.set_wind(*w)
     q.fly_attitude(F.level(q), q.model.hover_command)
-    q.run(5.0)
-    assert q.truth.pos_ned[1] - e0 > 8.0  # drag 1 N/(m/s) on 1 kg: ~4 m/s after ~1 s
+    q.run(3.0)
+    moved = [q.truth.pos_ned[i] - p0[i] for i in range(3)]
+    # Drag 1 N/(m/s) on 1 kg: the vehicle reaches the wind speed within ~1 s.
+    assert moved[axis] > 0.6 * w[axis] * 3.0, moved
+    assert all(abs(moved[i]) < 1.0 for i in range(3) if i != axis), moved
+
+
+def test_hold_leans_into_the_wind():
 
     q2 = F.airborne(seed=6)
     p0 = q2.truth.pos_ned
@@ -246,12 +271,22 @@ def test_posctl_sticks_fly_and_centred_sticks_hold():
     assert max(abs(x) for x in q.truth.vel_ned) < 0.2
 
 
-def test_estimator_reset_is_absorbed_but_an_uncounted_jump_is_flown():
+@pytest.mark.parametrize("mode", ["hold", "land"])
+def test_estimator_reset_is_absorbed_but_an_uncounted_jump_is_flown(mode):
     q = F.airborne(seed=14)
+    if mode == "land":
+        q.fly_land()
+        q.run(1.0)
     p0 = q.truth.pos_ned
-    q.jump_estimate(2.0, 0.0, 0.0, count_reset=True)
-    q.run(5.0)
-    assert math.dist(q.truth.pos_ned, p0) < 0.3  # setpoints shifted with the reset
+    q.jump_estimate(2.0, -1.0, 0.5, count_reset=True)
+    worst = 0.0
+    for _ in range(int(3.0 / q.dt_s)):
+        q.step()
+        tp = q.truth.pos_ned
+        worst = max(worst, math.hypot(tp[0] - p0[0], tp[1] - p0[1]) if mode == "land" else math.dist(tp, p0))
+    assert worst < 0.3, worst  # setpoints shifted with the reset: no visible move
+    if mode == "land":
+        return
 
     q.jump_estimate(2.0, 0.0, 0.0, count_reset=False)
     q.run(8.0)
