@@ -157,6 +157,15 @@ def _reject_constant(name: str) -> Any:
     raise RequestError(f"non-finite number {name} is not allowed")
 
 
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:  # {"cmd": "goto", "cmd": "land"}: which one was meant? refuse to guess
+            raise RequestError(f"duplicate field {key[:64]!r}")
+        out[key] = value
+    return out
+
+
 def _hint(word: str, known: Collection[str]) -> str:
     m = difflib.get_close_matches(word.lower(), list(known), n=1, cutoff=0.6)
     return f" (did you mean {m[0]!r}?)" if m else ""
@@ -177,6 +186,10 @@ def parse_request(
     """
     limits = limits or LimitsConfig()
     max_bytes = limits.max_request_bytes
+    if isinstance(line, (bytearray, memoryview)):
+        line = bytes(line)
+    if not isinstance(line, (bytes, str)):
+        raise RequestError(f"request must be text, got {type(line).__name__}")
     if len(line) > max_bytes:
         raise RequestError(f"request longer than {max_bytes} bytes")
     if isinstance(line, bytes):
@@ -190,7 +203,7 @@ def parse_request(
     if not line:
         raise RequestError("empty request; send a JSON object such as {\"cmd\": \"status\"}")
     try:
-        req = json.loads(line, parse_constant=_reject_constant)
+        req = json.loads(line, parse_constant=_reject_constant, object_pairs_hook=_no_duplicates)
     except RequestError:
         raise
     except json.JSONDecodeError as exc:

@@ -79,6 +79,9 @@ BAD = [
     ("\"status\"", "must be a JSON object"),
     ("{}", "missing field 'cmd'"),
     (req(cmd=3), "field 'cmd' must be a string"),
+    ('{"cmd": "goto", "n": 1, "e": 2, "d": -3, "cmd": "land"}', "duplicate field 'cmd'"),
+    ('{"cmd": "goto", "n": 1, "e": 2, "d": -3, "n": 100}', "duplicate field 'n'"),
+    ('{"cmd": "status"} {"cmd": "land"}', "malformed JSON"),
     (req(cmd="fly"), "unknown command 'fly'"),
     (req(cmd="folow"), "did you mean 'follow'"),
     (req(cmd="status", x=1), "status: unknown field 'x'"),
@@ -138,6 +141,13 @@ def test_bad_request_is_rejected_naming_the_problem(line, message):
     with pytest.raises(RequestError) as info:
         parse_request(line, LIM)
     assert message in str(info.value)
+
+
+def test_other_buffer_types():
+    assert parse_request(bytearray(b'{"cmd": "hold"}'), LIM) == K.Hold()
+    assert parse_request(memoryview(b'{"cmd": "land"}'), LIM) == K.Land()
+    with pytest.raises(RequestError, match="must be text"):
+        parse_request(42, LIM)  # type: ignore[arg-type]
 
 
 def test_non_utf8_and_huge_lines():
