@@ -278,7 +278,7 @@ def test_estimator_reset_is_absorbed_but_an_uncounted_jump_is_flown(mode):
         q.fly_land()
         q.run(1.0)
     p0 = q.truth.pos_ned
-    q.jump_estimate(2.0, -1.0, 0.5, count_reset=True)
+    q.jump_estimate(2.0, -1.0, 1.5, count_reset=True)
     worst = 0.0
     for _ in range(int(3.0 / q.dt_s)):
         q.step()
