@@ -40,6 +40,11 @@ class EstimatorConfig:
     vel_error_sigma_m_s: tuple[float, float, float] = (0.03, 0.03, 0.03)
     vel_error_tau_s: float = 1.0
     vel_noise_m_s: float = 0.08
+    # EKF2 on SIH over-read vertical speed while the vehicle moved vertically: descending
+    # 0.75 vs 0.61 m/s true (takeoff_land.csv, land), 0.69 vs 0.61 (offboard_loss.csv,
+    # descend), climbing 1.26 vs 1.18 peak; its position did not (the altitude change matched).
+    # Since PX4 flies its estimate, the true climb/descent rate is 1/(1 + this) of the setpoint.
+    vz_scale_error: float = 0.13
     heading_drift_sigma_deg: float = 3.0
     heading_drift_tau_s: float = 60.0
     # PX4 showed 1-3 deg in the air; the default is smaller so that open-loop attitude
@@ -61,6 +66,8 @@ class EstimatorConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"EstimatorConfig.{name} must be > 0, got {v!r}")
+        if not (math.isfinite(self.vz_scale_error) and -0.5 <= self.vz_scale_error <= 0.5):
+            raise ValueError(f"EstimatorConfig.vz_scale_error must be in [-0.5, 0.5], got {self.vz_scale_error!r}")
         for name in ("pos_offset_sigma_m", "vel_error_sigma_m_s", "gyro_noise_rad_s"):
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(x) and x >= 0.0 for x in v):
@@ -75,6 +82,7 @@ class EstimatorConfig:
             pos_noise_m=0.0,
             vel_error_sigma_m_s=(0.0, 0.0, 0.0),
             vel_noise_m_s=0.0,
+            vz_scale_error=0.0,
             heading_drift_sigma_deg=0.0,
             tilt_error_sigma_deg=0.0,
             gyro_noise_rad_s=(0.0, 0.0, 0.0),
@@ -174,7 +182,11 @@ class Estimator:
         pn, vn = cfg.pos_noise_m, cfg.vel_noise_m_s
         j = self.jump
         est_pos = tuple(pos[i] + po[i] + j[i] + (g(0.0, pn) if pn > 0.0 else 0.0) for i in range(3))
-        est_vel = tuple(vel[i] + pr[i] + ve[i] + (g(0.0, vn) if vn > 0.0 else 0.0) for i in range(3))
+        est_vel = (
+            vel[0] + pr[0] + ve[0] + (g(0.0, vn) if vn > 0.0 else 0.0),
+            vel[1] + pr[1] + ve[1] + (g(0.0, vn) if vn > 0.0 else 0.0),
+            vel[2] * (1.0 + cfg.vz_scale_error) + pr[2] + ve[2] + (g(0.0, vn) if vn > 0.0 else 0.0),
+        )
         q_est = qmul(self.q_err, q)
         valid = (cfg.instant or t >= cfg.valid_after_s) and not self.forced_invalid
         att_valid = (cfg.instant or t >= 0.5) and not self.forced_invalid

@@ -581,7 +581,7 @@ class SimQuad:
                 self._target, (NAN, NAN, NAN), p["MPC_XY_CRUISE"], p["MPC_TKO_SPEED"] if low else p["MPC_Z_V_AUTO_UP"],
                 p["MPC_Z_V_AUTO_DN"], p["MPC_ACC_HOR"], a_up, p["MPC_ACC_DOWN_MAX"], p["MPC_JERK_AUTO"], dt,
             )
-            if e.pos_ned[2] <= self._target[2] + p["NAV_MC_ALT_RAD"] * 0.5:
+            if e.pos_ned[2] <= self._target[2] + p["NAV_MC_ALT_RAD"]:  # navigator: item reached
                 self.auto_done = True
             return tuple(traj.p), tuple(traj.v), tuple(traj.a), NAN, NAN
         if mode == "hold":

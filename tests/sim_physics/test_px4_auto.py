@@ -1,19 +1,25 @@
-"""The modes PX4 flies itself (take-off, Hold, land), against PX4 SITL's recorded flights.
+"""The modes PX4 flies itself (take-off, Hold, land, the offboard-loss descend), against PX4
+SITL's recorded flights.
 
-PX4's event times and rates are computed here from takeoff_land.csv and hold_brake.csv (ground
-truth rows), the simulator's from its ground truth, both relative to the command. Tolerances:
-- take-off event times +-0.6 s, climb rate +-0.15 m/s: PX4's three recordings agreed within
-  0.03 m/s on the climb; the rest covers PX4's EKF (its altitude, which it controls, was off by
-  up to 0.6 m, so "5 m" ended at 4.4-5.8 m true) that the default estimator does not reproduce
-  sample for sample. Perfect estimates are used so the comparison is about the controllers.
-- land: descent rate +-0.12 m/s on truth. In this recording EKF2 over-read the descent (est
-  0.75 m/s while GT 0.61 m/s between 3 and 6 s), so PX4's truth sank slower than the 0.7 m/s it
-  flew in its estimate; we also check that what each controller FLEW (its estimate) agrees
-  within 0.08 m/s. Touchdown -> landed +-0.8 s (PX4's stages are 1.2 s, 1.2 s, 1.0 s).
+PX4's event times and rates are computed here from takeoff_land.csv, hold_brake.csv and
+offboard_loss.csv (ground truth rows), the simulator's from its ground truth, both relative to
+the command. The vertical-mode flights use an estimate that is exact except for EKF2's vertical
+speed over-read (``vz_scale_error``, the default: EKF2 read 0.75 m/s while GT sank at 0.61 m/s
+in the land, 0.69 vs 0.61 in the descend), because PX4 flies its estimate: the true rates
+follow from it. The wandering offsets are left out so the comparison is about the controllers.
+Tolerances:
+- take-off event times +-0.5 s, mean climb +-0.1 m/s: PX4's three recordings agreed within
+  0.03 m/s; its estimated altitude (which it flies) was off by up to 0.6 m, which moves the
+  end of the climb, not its rate.
+- land: descent rate 4 m -> 1 m +-0.08 m/s (PX4 0.62-0.65 over three recordings), crawl over the
+  last 0.5 m +-0.08 m/s; what the controllers flew (their estimate) within 0.08 m/s; touchdown
+  -> landed +-0.8 s (PX4's stages 1.2 s, 1.2 s, 1.0 s); land() -> disarm inside PX4's
+  15.2-19.2 s widened by 1.5 s below (PX4's EKF altitude was 0.2-0.6 m off at touchdown).
+- descend: mean true rate +-0.1 m/s.
 - Hold braking from 3 m/s: stopping time +-0.7 s, stopping distance +-0.7 m, final rest +-0.8 m.
-  Our trajectory generator is a compact jerk-limited stand-in for PX4's PositionSmoothing,
-  and PX4 entered Hold 0.2 s later than the stop call and from 2.94 m/s; PX4's own recordings
-  spread 0.2 s and 0.1 m.
+  Our trajectory generator is a compact jerk-limited stand-in for PX4's PositionSmoothing, and
+  PX4 began braking ~0.2 s after the stop call and from 2.94 m/s; PX4's own recordings spread
+  0.2 s and 0.1 m.
 """
 
 from __future__ import annotations
@@ -29,6 +35,9 @@ from daemon.sim.onboard import euler_from_quat
 from daemon.sim.quad import SimQuad
 
 TKO = "takeoff_land.csv"
+OBL = "offboard_loss.csv"
+# Exact estimate but for EKF2's vertical-speed over-read (the default vz_scale_error).
+VERTICAL = EstimatorConfig.perfect(vz_scale_error=EstimatorConfig().vz_scale_error)
 HB = "hold_brake.csv"
 
 
@@ -52,7 +61,7 @@ def _event(name: str, src: str, phase: str, text: str) -> float:
 
 @pytest.fixture(scope="module")
 def takeoff_run() -> dict:
-    q = SimQuad("sihsim_quadx", seed=11, estimator=EstimatorConfig.perfect())
+    q = SimQuad("sihsim_quadx", seed=11, estimator=VERTICAL)
     q.run(2.0)
     q.set_armed(True)
     q.fly_hold()
@@ -88,31 +97,31 @@ def test_takeoff_profile_matches_px4(takeoff_run):
     px4 = _climb_profile(_gt(TKO, "takeoff"))
     sim = _climb_profile(takeoff_run["rows"])
     for k in ("t5cm", "t1m", "t4m"):
-        assert abs(sim[k] - px4[k]) <= 0.6, (k, sim, px4)
-    assert abs(sim["climb"] - px4["climb"]) <= 0.15, (sim, px4)
+        assert abs(sim[k] - px4[k]) <= 0.5, (k, sim, px4)
+    assert abs(sim["climb"] - px4["climb"]) <= 0.10, (sim, px4)
 
 
 def test_takeoff_reaches_hold_when_px4_does(takeoff_run):
     px4_hold = _event(TKO, "vehicle_status", "takeoff", "AUTO_LOITER")
     px4_liftoff_detect = float(next(r["t_rel_s"] for r in P.rows(TKO, "land_detected", "takeoff") if "landed=0" in r["text"]))
     ev = takeoff_run["ev"]
-    assert abs(ev["hold"] - px4_hold) <= 0.6, (ev, px4_hold)
+    assert abs(ev["hold"] - px4_hold) <= 0.5, (ev, px4_hold)
     assert abs(ev["landed0"] - px4_liftoff_detect) <= 0.4, (ev, px4_liftoff_detect)
 
 
 def test_takeoff_settles_at_the_altitude(takeoff_run):
     q = takeoff_run["q"]
-    assert abs(-q.truth.pos_ned[2] - 5.0) < 0.15
+    assert abs(-q.truth.pos_ned[2] - 5.0) < 0.2
     assert math.hypot(q.truth.vel_ned[0], q.truth.vel_ned[1]) < 0.1
     # Climb max: PX4 1.18 m/s, never MPC_TKO_SPEED (1.5) on a 5 m climb.
-    assert max(-r[2] for r in takeoff_run["rows"]) < 1.45
+    assert max(-r[2] for r in takeoff_run["rows"]) < 1.35
 
 
 # ------------------------------------------------------------------------------ land
 
 @pytest.fixture(scope="module")
 def land_run() -> dict:
-    q = F.airborne(seed=12, alt_m=5.5, settle_s=4.0)  # PX4 held 5.59 m true before land()
+    q = F.airborne(seed=12, alt_m=5.5, settle_s=4.0, estimator=VERTICAL)  # PX4 held 5.59 m true
     q.fly_land()
     t0 = q.truth.t_s
     rows, est = [], []
@@ -143,7 +152,7 @@ def _land_profile(rows) -> dict[str, float]:
 def test_land_descent_rates_match_px4(land_run):
     px4 = _land_profile(_gt(TKO, "land"))
     sim = _land_profile(land_run["rows"])
-    assert abs(sim["rate_4_1"] - px4["rate_4_1"]) <= 0.12, (sim, px4)
+    assert abs(sim["rate_4_1"] - px4["rate_4_1"]) <= 0.08, (sim, px4)
     assert abs(sim["rate_last_05"] - px4["rate_last_05"]) <= 0.08, (sim, px4)  # MPC_LAND_CRWL
     # What the two controllers flew (their own estimate), 3-6 s after land().
     px4_est = [float(r["vd_m_s"]) for r in P.rows(TKO, "est_odom", "land") if 3.0 <= float(r["t_rel_s"]) < 6.0]
@@ -158,9 +167,8 @@ def test_land_detection_sequence_matches_px4(land_run):
     sim_td = _land_profile(land_run["rows"])["td"]
     assert ev["gc"] < ev["ml"] < ev["landed"] < ev["disarm"]
     assert abs((ev["landed"] - sim_td) - (px4_landed - px4_td)) <= 0.8, (ev, sim_td, px4_td, px4_landed)
-    # PX4: land() to disarm 15.2-19.2 s over three recordings from 5.6 m; ours lands a little
-    # sooner because it descends at the 0.7 m/s it flies (see the module docstring).
-    assert 11.5 <= ev["disarm"] <= 19.2, ev
+    # PX4: land() to disarm 15.2-19.2 s over three recordings from 5.6 m.
+    assert 15.2 - 1.5 <= ev["disarm"] <= 19.2, ev
     q = land_run["q"]
     assert not q.truth.crashed and q.truth.on_ground and q.truth.pos_ned[2] == 0.0
 
@@ -207,3 +215,27 @@ def test_hold_braking_is_jerk_limited_not_a_hard_stop(brake_run):
     """PX4's maximum nose-up pitch while braking was 4.6 deg; a hard stop from 3 m/s would
     need ~17 deg (3 m/s^2 plus drag)."""
     assert 1.0 < brake_run["pitch_up"] < 8.0
+
+
+# ------------------------------------------------------------------------------ descend
+
+def test_offboard_loss_descend_rate_matches_px4():
+    """COM_OBL_RC_ACT=0 without RC: PX4's emergency descend, level, no horizontal hold."""
+    gt = [(float(r["t_rel_s"]), float(r["d_m"])) for r in P.rows(OBL, "gt", "obl0_loss")]
+    t_fs = 1.06  # failsafe after the last setpoint (README 4.4)
+
+    def rate(rows, t0):
+        a = min(rows, key=lambda r: abs(r[0] - (t0 + 2.0)))
+        b = min(rows, key=lambda r: abs(r[0] - (t0 + 7.0)))
+        return (b[1] - a[1]) / (b[0] - a[0])
+
+    px4 = rate(gt, t_fs)
+    q = F.airborne(seed=17, alt_m=5.5, estimator=VERTICAL)
+    q.fly_descend()
+    t0 = q.truth.t_s
+    rows = []
+    while q.truth.t_s - t0 < 8.0:
+        q.step()
+        rows.append((q.truth.t_s - t0, q.truth.pos_ned[2]))
+    sim = rate(rows, 0.0)
+    assert abs(sim - px4) <= 0.1, (sim, px4)
