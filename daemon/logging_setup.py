@@ -14,7 +14,9 @@ import enum
 import json
 import logging
 import math
+import os
 import sys
+from collections.abc import Mapping
 from typing import IO, Any
 
 import structlog
@@ -49,6 +51,41 @@ def _dumps(obj: Any, **kw: Any) -> str:
     return json.dumps(obj, allow_nan=False, separators=(",", ":"), default=str)
 
 
+# syslog priorities: journald reads a "<N>" line prefix (SyslogLevelPrefix=, on by default) and
+# strips it, so `journalctl -p warning` works on JSON lines too.
+_SYSLOG_PRIORITY = {"debug": 7, "info": 6, "warning": 4, "warn": 4, "error": 3, "exception": 3, "critical": 2}
+
+
+def is_journal(stream: IO[str], env: Mapping[str, str] | None = None) -> bool:
+    """True when ``stream`` is the journald stream systemd connected ($JOURNAL_STREAM = dev:inode)."""
+    env = os.environ if env is None else env
+    value = env.get("JOURNAL_STREAM", "")
+    if not value:
+        return False
+    try:
+        dev, ino = (int(x) for x in value.split(":"))
+        st = os.fstat(stream.fileno())
+    except (ValueError, OSError, AttributeError):
+        return False
+    return (st.st_dev, st.st_ino) == (dev, ino)
+
+
+def _journal_prefix(logger: Any, method: str, event_dict: dict[str, Any]) -> dict[str, Any]:
+    event_dict["_priority"] = _SYSLOG_PRIORITY.get(str(event_dict.get("level", "info")), 6)
+    return event_dict
+
+
+def _json_renderer(journal: bool) -> Any:
+    render = structlog.processors.JSONRenderer(serializer=_dumps)
+
+    def renderer(logger: Any, method: str, event_dict: dict[str, Any]) -> str:
+        priority = event_dict.pop("_priority", None)
+        line = render(logger, method, event_dict)
+        return f"<{priority}>{line}" if journal and priority is not None else line
+
+    return renderer
+
+
 def choose_format(fmt: str, stream: IO[str]) -> str:
     """'auto' -> 'console' on a terminal, 'json' otherwise (journald, pipes, files)."""
     if fmt in ("json", "console"):
@@ -61,8 +98,12 @@ def choose_format(fmt: str, stream: IO[str]) -> str:
         return "json"
 
 
-def setup_logging(level: str = "info", fmt: str = "auto", stream: IO[str] | None = None) -> str:
-    """Configure structlog (and the stdlib root logger for libraries). Returns the format used."""
+def setup_logging(level: str = "info", fmt: str = "auto", stream: IO[str] | None = None,
+                  env: Mapping[str, str] | None = None) -> str:
+    """Configure structlog (and the stdlib root logger for libraries). Returns the format used.
+
+    Under systemd (stderr is $JOURNAL_STREAM) JSON lines carry a "<N>" syslog priority prefix
+    that journald turns into the entry's priority."""
     if level not in LEVELS:
         raise ValueError(f"unknown log level {level!r}; one of {', '.join(LEVELS)}")
     stream = stream if stream is not None else sys.stderr
@@ -74,10 +115,12 @@ def setup_logging(level: str = "info", fmt: str = "auto", stream: IO[str] | None
         structlog.processors.StackInfoRenderer(),
     ]
     if chosen == "json":
+        journal = is_journal(stream, env)
         processors = shared + [
             structlog.processors.format_exc_info,
             _plain_values,
-            structlog.processors.JSONRenderer(serializer=_dumps),
+            *([_journal_prefix] if journal else []),
+            _json_renderer(journal),
         ]
     else:
         processors = shared + [structlog.dev.ConsoleRenderer(colors=_colors(stream))]
@@ -101,9 +144,9 @@ def setup_logging(level: str = "info", fmt: str = "auto", stream: IO[str] | None
     return chosen
 
 
-def setup_from_config(log_cfg: Any, stream: IO[str] | None = None) -> str:
+def setup_from_config(log_cfg: Any, stream: IO[str] | None = None, env: Mapping[str, str] | None = None) -> str:
     """``setup_logging`` from a ``daemon.config.LogConfig``."""
-    return setup_logging(log_cfg.level, log_cfg.format, stream)
+    return setup_logging(log_cfg.level, log_cfg.format, stream, env)
 
 
 def _colors(stream: IO[str]) -> bool:
@@ -113,4 +156,4 @@ def _colors(stream: IO[str]) -> bool:
         return False
 
 
-__all__ = ["setup_logging", "setup_from_config", "choose_format", "LEVELS"]
+__all__ = ["setup_logging", "setup_from_config", "choose_format", "is_journal", "LEVELS"]

@@ -118,3 +118,27 @@ def test_stderr_that_is_a_pipe_gets_json_in_a_process():
     assert r.returncode == 0, r.stderr
     ev = json.loads(r.stderr.strip().splitlines()[-1])
     assert ev["event"] == "ready" and ev["socket"] == "/run/x.sock"
+
+
+def test_journald_stream_gets_syslog_priority_prefix(tmp_path):
+    """Under systemd stderr is $JOURNAL_STREAM: each JSON line gets journald's "<N>" priority prefix."""
+    path = tmp_path / "journal"
+    with open(path, "w") as stream:
+        st = os.fstat(stream.fileno())
+        env = {"JOURNAL_STREAM": f"{st.st_dev}:{st.st_ino}"}
+        assert setup_logging("debug", "auto", stream, env=env) == "json"
+        log = structlog.get_logger()
+        log.debug("tick")
+        log.info("ready")
+        log.warning("failsafe", reason="tilt")
+        log.error("hold_refused")
+    lines = path.read_text().splitlines()
+    assert [ln[:3] for ln in lines] == ["<7>", "<6>", "<4>", "<3>"]
+    assert json.loads(lines[2][3:])["reason"] == "tilt"  # the rest of the line is the JSON object
+    assert "_priority" not in lines[2]
+    # a different stream (e.g. stderr redirected to a file by hand): plain JSON, no prefix
+    other = tmp_path / "other"
+    with open(other, "w") as stream:
+        setup_logging("info", "json", stream, env=env)
+        structlog.get_logger().warning("x")
+    assert other.read_text().startswith("{")
