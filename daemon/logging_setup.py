@@ -138,7 +138,16 @@ def setup_logging(level: str = "info", fmt: str = "auto", stream: IO[str] | None
             root.removeHandler(h)
     handler = logging.StreamHandler(stream)
     handler._offboardd = True  # type: ignore[attr-defined]
-    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    # the same renderer, so a library's line is JSON (or console) like ours, with its logger name
+    foreign = [
+        structlog.stdlib.add_log_level,
+        structlog.stdlib.add_logger_name,
+        structlog.processors.TimeStamper(fmt="iso", utc=True),
+    ]
+    handler.setFormatter(structlog.stdlib.ProcessorFormatter(
+        processors=[structlog.stdlib.ProcessorFormatter.remove_processors_meta, *processors[len(shared):]],
+        foreign_pre_chain=foreign,
+    ))
     root.addHandler(handler)
     root.setLevel(max(LEVELS[level], logging.WARNING) if level != "debug" else logging.DEBUG)
     return chosen

@@ -108,7 +108,10 @@ def test_from_config_and_stdlib_libraries():
     assert setup_from_config(LogConfig(level="info", format="json"), buf) == "json"
     logging.getLogger("mavsdk.something").warning("library says %s", "hi")
     logging.getLogger("mavsdk.something").info("chatter")
-    assert "library says hi" in buf.getvalue() and "chatter" not in buf.getvalue()
+    lines = buf.getvalue().splitlines()
+    assert len(lines) == 1  # info from a library is below its warning floor
+    ev = json.loads(lines[0])  # a library's line is JSON too
+    assert ev["event"] == "library says hi" and ev["level"] == "warning" and ev["logger"] == "mavsdk.something"
 
 
 def test_stderr_that_is_a_pipe_gets_json_in_a_process():
