@@ -17,8 +17,9 @@ from typing import Any, Iterator
 import numpy as np
 
 from daemon.control.params import ControlParams
-from daemon.control.types import ControlInput, VehicleState
+from daemon.control.types import ControlInput, Mode, VehicleState
 from daemon.flightlog import schema
+from daemon.flightlog.snapshot import checksum
 from daemon.flightlog.ulog import Topic, ULogError, ULogFile, read_ulog
 
 REQUIRED = ("vehicle_state", "control_input", "control_output", "loop_timing")
@@ -138,6 +139,8 @@ def load_flight(path: str | os.PathLike, allow_truncated: bool = False) -> Fligh
             try:
                 obj = json.loads(text)
                 seq = int(obj.pop("seq"))
+                if kind == "state" and obj.pop("sha256", None) != checksum(obj):
+                    raise ValueError("checksum mismatch (damaged)")
             except (ValueError, KeyError, TypeError, AttributeError) as exc:
                 raise FlightLogError(path, off, f"bad {key} info: {exc}") from None
             timeline.append((off, seq, kind, obj if kind == "state" else None))
@@ -146,6 +149,10 @@ def load_flight(path: str | os.PathLike, allow_truncated: bool = False) -> Fligh
         actions.setdefault(seq, []).append((kind, payload))
 
     modes = tuple(str(u.info.get("mode_names", ",".join(schema.MODE_NAMES))).split(","))
+    known_modes = {m.value for m in Mode}
+    bad_modes = [m for m in modes if m not in known_modes]
+    if bad_modes:
+        raise FlightLogError(path, -1, f"info mode_names: unknown mode {bad_modes[0]!r} (corrupt, or a newer offboardd)")
     takeoff_states = str(u.info.get("takeoff_state_names", ",".join(schema.TAKEOFF_STATES))).split(",")
 
     waypoints: dict[int, list[tuple[float, ...]]] = {}

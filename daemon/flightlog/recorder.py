@@ -305,7 +305,8 @@ class FlightRecorder:
 
     def _state_info(self, controller: Any, seq: int) -> bytes:
         try:
-            text = json.dumps({"seq": seq, **snapshot.snapshot(controller)})
+            snap = snapshot.snapshot(controller)
+            text = json.dumps({"seq": seq, "sha256": snapshot.checksum(snap), **snap})
             if len(text) > 60_000:
                 raise snapshot.SnapshotError(f"{len(text)} bytes, more than a ULog message holds")
             return ulog.info(schema.STATE_INFO_KEY, text)
@@ -399,6 +400,7 @@ class FlightRecorder:
         parts = [ulog.header(schema.us(t0)), ulog.flag_bits()]
         parts.append(ulog.info("sys_name", "offboardd"))
         parts.append(ulog.info("ver_sw", __version__))
+        parts.append(ulog.info(schema.LAW_INFO_KEY, schema.law_fingerprint()))
         parts.append(ulog.info("start_utc", stamp.isoformat(timespec="milliseconds")))
         parts.append(ulog.info("log_kind", "standby" if standby else "flight"))
         parts.append(ulog.info("mode_names", ",".join(schema.MODE_NAMES)))

@@ -59,6 +59,7 @@ class ReplayResult:
     flown: dict[str, np.ndarray]  # field -> (n, k) as logged
     replayed: dict[str, np.ndarray]  # field -> (n, k) as recomputed
     missing_outputs: int  # ticks with inputs but no logged output (dropped / cut)
+    same_law: bool | None = None  # the log was flown by this very control law source (None: unknown)
     missing_ticks: int = 0  # ticks the recorder had to drop (gaps in seq)
     first_gap_seq: int | None = None  # the first missing tick: the law's state diverges there
 
@@ -139,7 +140,8 @@ def replay(
             diffs.append(FieldDiff(n, 0.0, 0.0, 0, None))
             continue
         mask = _differs(a, b)
-        d = np.abs(a - b)
+        with np.errstate(invalid="ignore", over="ignore"):
+            d = np.abs(a - b)
         both_nan = np.isnan(a) & np.isnan(b)
         d = np.where(both_nan, 0.0, d)
         d = np.where(np.isnan(d), math.inf, d)  # NaN on one side only: infinitely different
@@ -174,6 +176,7 @@ def replay(
         missing_outputs=missing,
         missing_ticks=missing_ticks,
         first_gap_seq=first_gap,
+        same_law=(flight.info[schema.LAW_INFO_KEY] == schema.law_fingerprint()) if schema.LAW_INFO_KEY in flight.info else None,
     )
 
 
@@ -194,6 +197,9 @@ def summary(result: ReplayResult, profile_label: str = "flown") -> str:
         f"replay {result.path}: {result.n_ticks} ticks ({result.duration_s:.1f} s), "
         f"law re-run on {result.n_compared}; gains: {profile_label}"
     ]
+    if result.same_law is False:
+        lines.append("  note: the log was flown by another version of the control law (daemon/control source "
+                     "differs): differences are expected, they are the changes to the law")
     if result.missing_ticks:
         lines.append(f"  note: {result.missing_ticks} ticks missing from the log (recorder overrun), the first at tick "
                      f"{result.first_gap_seq}: the determinism check covers the ticks before it")
@@ -206,7 +212,8 @@ def summary(result: ReplayResult, profile_label: str = "flown") -> str:
         lines.append("  gains: same PX4 values as flown")
     differing = [d for d in result.diffs if d.n_differ]
     if differing:
-        lines.append(f"  {'output field':<18} {'max |diff|':>11} {'rms diff':>11} {'ticks differ':>13} {'first tick':>11}")
+        lines.append(f"  {'output field':<18} {'max |diff|':>11} {'rms diff':>11} {'ticks differ':>13} {'first tick':>11}"
+                     "   (inf: NaN on one side only)")
         for d in differing:
             lines.append(
                 f"  {d.name:<18} {_g(d.max_abs):>11} {_g(d.rms):>11} "

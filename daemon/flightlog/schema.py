@@ -117,6 +117,27 @@ RESET_INFO_KEY = "offboardd_reset"  # {"seq": N}
 _NAN3 = (math.nan,) * 3
 
 
+LAW_INFO_KEY = "control_law_sha256"
+_law_hash: str | None = None
+
+
+def law_fingerprint() -> str:
+    """sha256 of the control law's source (daemon/control/*.py): a log flown by another
+    version of the law is not expected to replay identically, and replay says so."""
+    global _law_hash
+    if _law_hash is None:
+        import hashlib
+        from pathlib import Path
+
+        import daemon.control
+
+        h = hashlib.sha256()
+        for f in sorted(Path(daemon.control.__file__).parent.glob("*.py")):
+            h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+        _law_hash = h.hexdigest()
+    return _law_hash
+
+
 def us(t_s: float) -> int:
     """Seconds on the monotonic clock -> ULog microseconds (never negative)."""
     return max(0, int(round(t_s * 1e6)))

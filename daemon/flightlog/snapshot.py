@@ -165,6 +165,15 @@ def snapshot(controller: Any) -> dict[str, Any]:
     return {"class": _path(type(controller)), "state": encode(_attrs(controller))}
 
 
+def checksum(obj: dict[str, Any]) -> str:
+    """sha256 of a snapshot's canonical JSON: ULog has no checksums, and a damaged state
+    would not fail to load, it would make the law misbehave later."""
+    import hashlib
+
+    body = json.dumps({"class": obj.get("class"), "state": obj.get("state")}, sort_keys=True)
+    return hashlib.sha256(body.encode()).hexdigest()
+
+
 def restore(controller: Any, obj: dict[str, Any] | str) -> None:
     """Put a snapshot's state into ``controller`` (an instance of the same class)."""
     if isinstance(obj, str):

@@ -11,15 +11,20 @@ from daemon.control.params import ControlParams
 from daemon.flightlog.reader import FlightLogError, load_flight
 from daemon.flightlog.recorder import FlightRecorder
 from daemon.flightlog.replay import replay
-from .flightlog_helpers import ToyController, fly
+from daemon.control.controller import PositionController
+
+from .flightlog_helpers import fly
 
 
 @pytest.fixture(scope="module")
 def good_log(tmp_path_factory) -> bytes:
     d = tmp_path_factory.mktemp("good")
     rec = FlightRecorder(d)
-    fly(rec, ToyController, ControlParams(), n=60, changed=ControlParams(xy_p=1.2),
-        at={"estimator_reset": 10, "gains": 20, "failsafe": 30, "controller_reset": 40})
+    # the real law, with a stored controller state at the start and mid-file (a damaged state
+    # must be caught when reading, not crash the law later)
+    fly(rec, PositionController, ControlParams(), n=60, changed=ControlParams(xy_p=1.2), give_controller=True,
+        at={"estimator_reset": 10, "gains": 20, "failsafe": 30, "controller_reset": 40, "poke": 50},
+        poke=lambda c: None)
     assert rec.close()
     (path,) = d.glob("*.ulg")
     return path.read_bytes()
@@ -30,7 +35,7 @@ def _check(path, data: bytes) -> None:
     for allow in (False, True):
         try:
             flight = load_flight(path, allow_truncated=allow)
-            replay(flight, controller_factory=ToyController)
+            replay(flight)
         except FlightLogError as exc:
             assert str(exc).startswith(str(path))
         except ValueError as exc:  # replay of a log whose gains info was damaged away

@@ -233,3 +233,16 @@ def test_replay_with_other_gains_starts_from_the_flown_state(tmp_path):
     by = {d.name: d for d in result.diffs}
     assert by["vel_sp_ned"].n_differ > 0
     assert by["takeoff_state"].n_differ == 0  # still flying: the replay did not restart the takeoff
+
+
+def test_a_log_from_another_law_version_says_so(flown_log, tmp_path):
+    flight = load_flight(flown_log)
+    assert flight.info["control_law_sha256"] == schema.law_fingerprint()
+    assert replay(flight, controller_factory=ToyController).same_law is True
+    flight.ulog.info["control_law_sha256"] = "0" * 64  # as if flown before the law was changed
+    tamper_output(flown_log, 5)
+    flight2 = load_flight(flown_log)
+    flight2.ulog.info["control_law_sha256"] = "0" * 64
+    result = replay(flight2, controller_factory=ToyController)
+    assert result.same_law is False and not result.identical
+    assert "another version of the control law" in summary(result)

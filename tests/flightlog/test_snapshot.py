@@ -67,3 +67,24 @@ def test_classes_outside_daemon_control_are_refused():
         encode(object())
     with pytest.raises(SnapshotError, match="is for"):
         restore(PositionController(ControlParams()), json.dumps({"class": "daemon.control.x:Y", "state": {"d": []}}))
+
+
+def test_a_damaged_state_in_a_log_is_caught_when_reading(tmp_path):
+    from daemon.flightlog.reader import FlightLogError, load_flight
+    from daemon.flightlog.recorder import FlightRecorder
+
+    rec = FlightRecorder(tmp_path)
+    c = PositionController(ControlParams())
+    for i in range(50):
+        c.update(_state(i), _inp(i), 0.02)
+    rec.start_flight(ControlParams(), controller=c)
+    rec.record_tick(1.0, _state(50), _inp(50), 0.02, c.update(_state(50), _inp(50), 0.02))
+    rec.end_flight()
+    assert rec.close()
+    (path,) = tmp_path.glob("*.ulg")
+    assert load_flight(path).actions[0][0][0] == "state"
+    data = path.read_bytes()
+    i = data.index(b'"spoolup"') if b'"spoolup"' in data else data.index(b'"rampup"')
+    path.write_bytes(data[:i + 1] + b"X" + data[i + 2:])  # one letter of a string in the state
+    with pytest.raises(FlightLogError, match="offboardd_controller_state info: checksum mismatch"):
+        load_flight(path)
