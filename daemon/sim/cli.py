@@ -73,6 +73,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a PX4 parameter at boot (repeatable), e.g. COM_OBL_RC_ACT=0")
     p.add_argument("--rc", action="store_true", help="the virtual transmitter is on from boot")
+    p.add_argument("--watch-pid", type=int, default=None, metavar="PID",
+                   help="exit when process PID is gone (test harnesses: no orphaned vehicles)")
     p.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     p.add_argument("--log-format", default="auto", choices=("auto", "json", "console"))
 
@@ -181,8 +183,22 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps({"sim_ready": info}), flush=True)
         log("sim_started", model=args.model, seed=args.seed, instant=args.instant, **info)
 
+    watch = {"next": 0.0}
+
+    def should_stop() -> bool:
+        if args.watch_pid is not None and ap.t_s >= watch["next"]:
+            watch["next"] = ap.t_s + 0.5
+            try:
+                os.kill(args.watch_pid, 0)
+            except ProcessLookupError:
+                log("watched_process_gone", pid=args.watch_pid)
+                return True
+            except PermissionError:
+                pass
+        return stop["flag"]
+
     try:
-        run_realtime(ap, sel, ready, lambda: stop["flag"], stats)
+        run_realtime(ap, sel, ready, should_stop, stats)
     finally:
         server.close()
         for lk in ap.links.values():

@@ -46,6 +46,7 @@ ONBOARD_RATES_HZ: dict[str, float] = {
     "ODOMETRY": 30.0,
     "ALTITUDE": 10.0,
     "VFR_HUD": 10.0,
+    "ATTITUDE_TARGET": 10.0,
     "GPS_RAW_INT": 8.0,
     "RC_CHANNELS": 20.0,
     "SYSTEM_TIME": 1.0,
@@ -65,6 +66,7 @@ GCS_RATES_HZ: dict[str, float] = {
     "ODOMETRY": 1.0,
     "ALTITUDE": 1.0,
     "VFR_HUD": 4.0,
+    "ATTITUDE_TARGET": 2.0,
     "GPS_RAW_INT": 1.0,
     "RC_CHANNELS": 5.0,
     "SYSTEM_TIME": 1.0,
@@ -475,6 +477,14 @@ def build(v: Vehicle, link: MavlinkLink, name: str) -> Any | None:
         return mav.vfr_hud_encode(0.0, float(math.hypot(vel[0], vel[1])),
                                   int(round(math.degrees(yaw) % 360.0)) % 360,
                                   int(round(100 * thrust)), v.ref_alt_m - float(e.pos_ned[2]), -float(vel[2]))
+    if name == "ATTITUDE_TARGET":
+        sp = getattr(v.quad, "attitude_setpoint", None)
+        if sp is None:
+            return None
+        q, thrust = sp
+        rates = getattr(v.quad, "rate_sp", (0.0, 0.0, 0.0))
+        return mav.attitude_target_encode(ms, 0, [float(x) for x in q], float(rates[0]), float(rates[1]),
+                                          float(rates[2]), float(thrust) if c.armed else 0.0)
     if name == "GPS_RAW_INT":
         if t < c.boot.local_position_s:
             return None

@@ -226,7 +226,7 @@ def start_sim(model: str = "sihsim_quadx", seed: int = 0, instant: bool = True,
     cmd = [sys.executable, "-m", "daemon", "sim", "--model", model, "--seed", str(seed),
            "--mavlink-port", str(mav_port), "--mavlink-bind-port", "0",
            "--gcs-port", str(gcs_port), "--gcs-bind-port", "0", "--control-port", "0",
-           "--log-format", "json"]
+           "--log-format", "json", "--watch-pid", str(os.getpid())]
     if instant:
         cmd.append("--instant")
     for name, value in (params or {}).items():
@@ -267,7 +267,10 @@ def _wait_ready(proc: subprocess.Popen[bytes], stderr_path: str) -> dict[str, An
                     return obj["sim_ready"]
         elif proc.poll() is not None:
             break
-    rc = proc.poll()
+    try:
+        rc = proc.wait(timeout=5.0)  # stdout closed: it is exiting; get its status
+    except subprocess.TimeoutExpired:
+        rc = None
     try:
         tail = open(stderr_path, "rb").read()[-4000:].decode(errors="replace")
     except OSError:

@@ -106,3 +106,16 @@ def test_start_sim_kills_the_process_group_on_exit() -> None:
     time.sleep(0.2)
     with pytest.raises(ProcessLookupError):
         os.killpg(pid, 0)
+
+
+@pytest.mark.timeout(60)
+def test_watch_pid_ends_an_orphaned_vehicle() -> None:
+    parent = subprocess.Popen(["sleep", "1.5"])
+    p, _ = _start_and_read_ready(FREE + ["--instant", "--watch-pid", str(parent.pid)])
+    try:
+        parent.wait(timeout=10)
+        assert p.wait(timeout=20) == 0  # it noticed and shut down cleanly
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(timeout=5)

@@ -66,6 +66,9 @@ def test_startup_timing_and_early_arm_is_refused() -> None:
                     assert rej and rej[0]["t_s"] < 4.5
                 await d.wait_health_ok(sim_timeout_s=10)
                 assert d.truth()["t_s"] >= 4.5  # armable only from PX4's ~4.5 s
+                events, _ = sim.control.events()
+                home = [e for e in events if e["event"] == "home_set"]
+                assert home and home[0]["t_s"] >= 1.7  # local/home position valid at PX4's ~1.7 s
                 if not armed_early:
                     await d.action.arm()
                 assert d.truth()["armed"]

@@ -23,7 +23,7 @@ from daemon.sim.testing import start_sim
 
 DATA = "/work/shared/data/px4-sitl-sih"
 COMPARED = ["ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "HIGHRES_IMU", "ODOMETRY",
-            "LOCAL_POSITION_NED", "ALTITUDE", "VFR_HUD", "GPS_RAW_INT", "SYS_STATUS", "EXTENDED_SYS_STATE",
+            "LOCAL_POSITION_NED", "ALTITUDE", "VFR_HUD", "ATTITUDE_TARGET", "GPS_RAW_INT", "SYS_STATUS", "EXTENDED_SYS_STATE",
             "HEARTBEAT", "SYSTEM_TIME", "BATTERY_STATUS", "HOME_POSITION"]
 TIME_FIELD = {"time_boot_ms": 1e-3, "time_usec": 1e-6}
 
