@@ -16,10 +16,14 @@ Tolerances:
   -> landed +-0.8 s (PX4's stages 1.2 s, 1.2 s, 1.0 s); land() -> disarm inside PX4's
   15.2-19.2 s widened by 1.5 s below (PX4's EKF altitude was 0.2-0.6 m off at touchdown).
 - descend: mean true rate +-0.1 m/s.
-- Hold braking from 3 m/s: stopping time +-0.7 s, stopping distance +-0.7 m, final rest +-0.8 m.
-  Our trajectory generator is a compact jerk-limited stand-in for PX4's PositionSmoothing, and
-  PX4 began braking ~0.2 s after the stop call and from 2.94 m/s; PX4's own recordings spread
-  0.2 s and 0.1 m.
+- Hold braking from 3 m/s: PX4 entered Hold at 2.94 m/s TRUE while its EKF read 2.72 (EKF2's
+  horizontal velocity error grew to 0.2-0.5 m/s at speed, section 5 of the README). So our
+  vehicle flies the 3 m/s setpoint for 20 s instead of 10 and enters Hold at the same true
+  speed (2.93-2.99 over seeds). Then: stopping distance +-0.35 m (PX4's recordings 4.15-4.23 m),
+  stopping time +-0.6 s (PX4 3.44-3.64 s; our compact jerk-limited generator, a stand-in for
+  PX4's PositionSmoothing, ends its approach more slowly). Where it rests is not compared
+  with PX4's: PX4 placed its stop point from its under-read speed and then wandered with its
+  EKF (2.3 m at 15 s, 2.45-2.85 m at 25 s); we check that it comes back to its own stop point.
 """
 
 from __future__ import annotations
@@ -185,30 +189,36 @@ def _brake(rows) -> dict[str, float]:
 def brake_run() -> dict:
     q = F.airborne(seed=13, estimator=EstimatorConfig())
     nan = float("nan")
-    for _ in range(int(10.0 / q.dt_s)):  # PX4: 10 s of set_velocity_ned(3, 0, 0, yaw 0) at 50 Hz
+    for _ in range(int(20.0 / q.dt_s)):  # PX4: set_velocity_ned(3, 0, 0, yaw 0) at 50 Hz
         q.fly_position((nan, nan, nan), (3.0, 0.0, 0.0), None, 0.0)
         q.step()
     v_stop = q.truth.vel_ned[0]
+    n_stop = q.truth.pos_ned[0]
     q.fly_hold()
+    # The navigator's stop point, relative to where Hold began (estimate frame minus offset).
+    stop_point = q._target[0] - q.estimate.pos_ned[0]
     t0 = q.truth.t_s
     rows = []
     pitch_up = 0.0
-    while q.truth.t_s - t0 < 8.0:
+    while q.truth.t_s - t0 < 15.0:
         q.step()
         tr = q.truth
         rows.append((tr.t_s - t0, 0.0, tr.vel_ned[0], tr.pos_ned[0]))
         pitch_up = max(pitch_up, math.degrees(euler_from_quat(tr.q_ned_frd)[1]))
-    return {"rows": rows, "pitch_up": pitch_up, "v_stop": v_stop}
+    return {"rows": rows, "pitch_up": pitch_up, "v_stop": v_stop, "stop_point": stop_point + (n_stop - rows[0][3])}
 
 
 def test_hold_brakes_from_3mps_like_px4(brake_run):
     gt = [(float(r["t_rel_s"]), 0.0, float(r["vn_m_s"]), float(r["n_m"])) for r in P.rows(HB, "gt", "brake_hold") if float(r["t_rel_s"]) >= 0.0]
-    px4 = _brake([r for r in gt if r[0] <= 8.0])
+    px4 = _brake([r for r in gt if r[0] <= 15.0])
+    px4_v = gt[0][2]
     sim = _brake(brake_run["rows"])
-    assert brake_run["v_stop"] > 2.7
-    assert abs(sim["t_stop"] - px4["t_stop"]) <= 0.7, (sim, px4)
-    assert abs(sim["d_stop"] - px4["d_stop"]) <= 0.7, (sim, px4)
-    assert abs(sim["rest"] - px4["rest"]) <= 0.8, (sim, px4)
+    assert abs(brake_run["v_stop"] - px4_v) < 0.1, (brake_run["v_stop"], px4_v)
+    assert abs(sim["t_stop"] - px4["t_stop"]) <= 0.6, (sim, px4)
+    assert abs(sim["d_stop"] - px4["d_stop"]) <= 0.35, (sim, px4)
+    # Like PX4 (4.21 m -> 2.3-2.8 m) it overshoots its stop point and comes back to it.
+    assert sim["rest"] < sim["d_stop"] - 0.3, sim
+    assert abs(sim["rest"] - brake_run["stop_point"]) < 0.5, (sim, brake_run["stop_point"])
 
 
 def test_hold_braking_is_jerk_limited_not_a_hard_stop(brake_run):
