@@ -371,6 +371,7 @@ class App:
             battery_pct=snap.battery_pct,
             rc_mode=rc_mode,
             streaming=self.vehicle.streaming,
+            heartbeat_t_s=now - snap.link_age_s,
         )
 
     # ------------------------------------------------------------------ supervisor actions
@@ -436,20 +437,34 @@ class App:
         self._apply(S.step(self.sv, ev, time.monotonic()), time.monotonic())
 
     async def _do_start_offboard(self) -> None:
-        # setpoints must already be streaming (MAVSDK refuses start() otherwise; PX4 wants ~1 s)
+        # Setpoints must be streaming first: MAVSDK refuses start() without one, and PX4 wants
+        # the stream for about a second. Counted from this engage: MAVSDK stops its stream by
+        # itself whenever a heartbeat shows the vehicle outside OFFBOARD.
+        t0, n0 = time.monotonic(), self.vehicle.setpoints_sent
         while self.sv.state == S.State.ENGAGING:
-            streamed = time.monotonic() - self.vehicle.stream_since_mono
-            if self.vehicle.streaming and streamed >= STREAM_BEFORE_START_S:
+            if self.vehicle.setpoints_sent > n0 and time.monotonic() - t0 >= STREAM_BEFORE_START_S:
                 break
             await asyncio.sleep(0.02)
-        if self.sv.state != S.State.ENGAGING:
-            return
-        try:
-            await self.vehicle.start_offboard()
-            ev: S.Event = S.OffboardStarted(True)
-        except CommandError as e:
-            log.warning("offboard_start_failed", result=e.result)
-            ev = S.OffboardStarted(False, e.result)
+        ev: S.Event | None = None
+        for attempt in range(3):
+            if self.sv.state != S.State.ENGAGING:
+                return
+            try:
+                await self.vehicle.start_offboard()
+                ev = S.OffboardStarted(True)
+                break
+            except CommandError as e:
+                ev = S.OffboardStarted(False, e.result)
+                if e.result != "NO_SETPOINT_SET":
+                    break
+                # a heartbeat (still not OFFBOARD) stopped MAVSDK's stream between our last
+                # setpoint and start(): the next tick restarts it
+                n = self.vehicle.setpoints_sent
+                while self.vehicle.setpoints_sent == n and self.sv.state == S.State.ENGAGING:
+                    await asyncio.sleep(0.005)
+        assert ev is not None
+        if not ev.ok:
+            log.warning("offboard_start_failed", result=ev.error)
         self._apply(S.step(self.sv, ev, time.monotonic()), time.monotonic())
 
     async def _do_fallback(self, kind: str, reason: str) -> None:

@@ -98,6 +98,7 @@ class Observation:
     battery_pct: float = math.nan
     rc_mode: Mode | None = None  # mode selected by the RC mode-switch channel, if mapped
     streaming: bool = False  # our setpoint stream exists in MAVSDK (set_attitude was called)
+    heartbeat_t_s: float = -math.inf  # when the heartbeat that gave flight_mode/armed arrived
 
 
 @dataclass(frozen=True)
@@ -232,6 +233,7 @@ class Supervisor:
     rc_mode: Mode | None = None
     released_by: str | None = None
     step_since_s: float = 0.0  # when the current engage step (arm / OFFBOARD) was requested
+    offboard_acked_s: float | None = None  # OFFBOARD accepted; confirmed by a later heartbeat
     obs: Observation | None = field(default=None, repr=False, compare=False)  # the last tick's
 
     @property
@@ -369,6 +371,8 @@ def step(sv: Supervisor, event: Event, now_s: float) -> Step:
             actions.append(Log("engage_failed", "warning", {"error": event.error}))
             actions.append(CommandFallback("hold", "engage_failed"))
             sv = _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
+        else:
+            sv = replace(sv, offboard_acked_s=now_s)
         return Step(sv, tuple(actions))
     if isinstance(event, ArmResult):
         if sv.state == State.ENGAGING and not event.ok:
@@ -426,7 +430,7 @@ def _engage(sv: Supervisor, ev: EngageRequest, now_s: float, actions: list[Actio
         actions.append(Arm())
     else:
         actions.append(StartOffboard())
-    sv = _goto(sv, State.ENGAGING, now_s, actions, mode=ev.mode, arm_requested=need_arm, offboard_requested=not need_arm, released_by=None, fallback_kind=None, tracking_bad_since_s=None, step_since_s=now_s)
+    sv = _goto(sv, State.ENGAGING, now_s, actions, mode=ev.mode, arm_requested=need_arm, offboard_requested=not need_arm, released_by=None, fallback_kind=None, tracking_bad_since_s=None, step_since_s=now_s, offboard_acked_s=None)
     return Step(sv, tuple(actions))
 
 
@@ -465,7 +469,10 @@ def _tick_engaging(sv: Supervisor, obs: Observation, now_s: float, actions: list
     f, _ = check_failsafes(sv, obs, now_s)
     if f is not None and f.reason != "tracking_error":
         return _enter_failsafe(sv, f, obs.pos_valid, now_s, actions)
-    if sv.offboard_requested and obs.flight_mode == OFFBOARD and obs.armed:
+    # Only a heartbeat that arrived after PX4 acknowledged the switch confirms it: the one
+    # before may still show OFFBOARD from an engagement that just ended (1 Hz heartbeat).
+    acked = sv.offboard_acked_s
+    if sv.offboard_requested and acked is not None and obs.heartbeat_t_s >= acked and obs.flight_mode == OFFBOARD and obs.armed:
         actions.append(Log("engaged", "info", {"mode": sv.mode.name if sv.mode else None, "after_s": now_s - sv.since_s}))
         return _goto(sv, State.ENGAGED, now_s, actions, offboard_requested=False)
     if now_s - sv.step_since_s > sv.limits.engage_timeout_s:

@@ -142,7 +142,8 @@ class RcMap:
 
 
 def rc_map_from_params(values: dict[str, float], base: RcMap | None = None) -> RcMap:
-    """RC_MAP_ROLL/PITCH/YAW/THROTTLE/FLTMODE from the vehicle (0 = unmapped)."""
+    """RC_MAP_ROLL/PITCH/YAW/THROTTLE from the vehicle (0 = unmapped). The mode switch is not
+    taken from RC_MAP_FLTMODE: that channel switches PX4's own modes; ours is configured."""
     base = base or RcMap()
 
     def ch(name: str, old: int) -> int:
@@ -154,7 +155,7 @@ def rc_map_from_params(values: dict[str, float], base: RcMap | None = None) -> R
         pitch=ch("RC_MAP_PITCH", base.pitch),
         yaw=ch("RC_MAP_YAW", base.yaw),
         throttle=ch("RC_MAP_THROTTLE", base.throttle),
-        mode_switch=ch("RC_MAP_FLTMODE", base.mode_switch),
+        mode_switch=base.mode_switch,
         switch_low_us=base.switch_low_us,
         switch_high_us=base.switch_high_us,
         switch_modes=base.switch_modes,

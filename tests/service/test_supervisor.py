@@ -35,6 +35,7 @@ class Run:
         return st
 
     def tick(self, dt: float = 0.02, **kw) -> S.Step:
+        kw.setdefault("heartbeat_t_s", self.t + dt)  # a fresh heartbeat unless told otherwise
         return self.ev(S.Tick(good(**kw)), dt)
 
     def kinds(self, cls) -> list:
@@ -74,6 +75,20 @@ def test_engage_sequence_armed():
     assert r.sv.state == S.State.ENGAGED and r.sv.mode == Mode.OFFBOARD
 
 
+def test_offboard_confirmed_only_by_a_heartbeat_after_the_ack():
+    r = Run()
+    r.tick(flight_mode="OFFBOARD")  # e.g. right after a failsafe: the heartbeat still says OFFBOARD
+    hb = r.t
+    r.ev(S.EngageRequest(Mode.OFFBOARD))
+    r.tick(flight_mode="OFFBOARD", heartbeat_t_s=hb)
+    assert r.sv.state == S.State.ENGAGING
+    r.ev(S.OffboardStarted(True), dt=0.01)
+    r.tick(flight_mode="OFFBOARD", heartbeat_t_s=hb)
+    assert r.sv.state == S.State.ENGAGING, "a heartbeat from before the ack confirms nothing"
+    r.tick(dt=0.5, flight_mode="OFFBOARD")
+    assert r.sv.state == S.State.ENGAGED
+
+
 def test_engage_disarmed_arms_first_only_when_requested():
     r = Run()
     r.tick(armed=False, flight_mode="HOLD")
@@ -86,6 +101,7 @@ def test_engage_disarmed_arms_first_only_when_requested():
     r.tick(armed=True, flight_mode="HOLD")
     assert r.kinds(S.StartOffboard)
     assert any(a.reason == "arming_edge" for a in r.kinds(S.ResetController))
+    r.ev(S.OffboardStarted(True))
     r.tick(dt=1.0, flight_mode="OFFBOARD")
     assert r.sv.state == S.State.ENGAGED
 
