@@ -167,8 +167,10 @@ def plot_flight(flight: FlightLog, out: str | os.PathLike) -> str:
 
 def plot_replay(result: Any, out: str | os.PathLike) -> str:
     """Flown vs replayed output of a ``replay.ReplayResult`` (the fields that differ, or the main ones)."""
-    names = [d.name for d in result.diffs if d.n_differ] or ["thrust", "acc_sp_ned", "vel_sp_ned"]
-    names = [n for n in names if n != "takeoff_state"][:6] or ["thrust"]
+    # what a tuner looks at first; the quaternion and thrust vector repeat roll/pitch/thrust
+    priority = ["thrust", "roll_rad", "pitch_rad", "yaw_rad", "vel_sp_ned", "acc_sp_ned", "term_i", "hover_thrust"]
+    differing = {d.name for d in result.diffs if d.n_differ}
+    names = [n for n in priority if n in differing] or ["thrust", "roll_rad", "pitch_rad"]
     rows = []
     for n in names:
         k = result.flown[n].shape[1] if result.flown[n].ndim == 2 else 1
@@ -180,6 +182,8 @@ def plot_replay(result: Any, out: str | os.PathLike) -> str:
     for ax, (n, i, k) in zip(axes[:, 0], rows):
         ax.plot(result.t_s, result.flown[n][:, i], lw=1.0, label="flown")
         ax.plot(result.t_s, result.replayed[n][:, i], lw=1.0, ls="--", label="replayed")
+        if n.startswith(("acc", "term")):
+            _clip_ylim(ax, ACC_VIEW_LIMIT, result.flown[n][:, i], result.replayed[n][:, i])
         ax.set_ylabel(f"{n}[{i}]" if k > 1 else n)
         ax.grid(True, alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=7)
