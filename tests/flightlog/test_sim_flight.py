@@ -52,7 +52,7 @@ def sim_log(tmp_path_factory):
     d = tmp_path_factory.mktemp("sim")
     sim_clock = [0.0]
     rec = FlightRecorder(d, clock=lambda: sim_clock[0])  # the loop's clock here is the sim's
-    rec.start_flight(params, {"profile": "sim", "vehicle": "sihsim_quadx"})
+    rec.start_flight(params, {"profile": "sim", "vehicle": "sihsim_quadx"}, ctrl)
     takeoff, goto, land = Takeoff(3.0), Waypoints(((4.0, 2.0, -3.0, math.nan),), 2.0, 0.3), Land()
     phase, t_phase = takeoff, 0.0
     dt = 1.0 / RATE_HZ
@@ -91,6 +91,7 @@ def test_sim_flight_log_opens_in_pyulog(sim_log):
     assert n > 10 * RATE_HZ  # takeoff + goto + land take well over 10 s
     assert u.initial_parameters["MPC_THR_HOVER"] == pytest.approx(load_config(None).params("sim").hover_thrust, abs=1e-6)
     assert u.last_timestamp - u.start_timestamp == (n - 1) * 20_000  # the duration PX4's tools show
+    assert '"class": "daemon.control.controller:PositionController"' in u.msg_info_dict["offboardd_controller_state"]
     assert [m.message for m in u.logged_messages if m.message.startswith("supervisor")] == [
         "supervisor state=auto task=Waypoints", "supervisor state=auto task=Land", "supervisor state=auto task=done"]
 
