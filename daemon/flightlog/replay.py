@@ -60,6 +60,7 @@ class ReplayResult:
     replayed: dict[str, np.ndarray]  # field -> (n, k) as recomputed
     missing_outputs: int  # ticks with inputs but no logged output (dropped / cut)
     same_law: bool | None = None  # the log was flown by this very control law source (None: unknown)
+    ignored_param_changes: int = 0  # gain changes in flight not applied (replayed with other gains)
     missing_ticks: int = 0  # ticks the recorder had to drop (gaps in seq)
     first_gap_seq: int | None = None  # the first missing tick: the law's state diverges there
 
@@ -176,6 +177,7 @@ def replay(
         missing_outputs=missing,
         missing_ticks=missing_ticks,
         first_gap_seq=first_gap,
+        ignored_param_changes=0 if follow_changes else len(flight.param_changes),
         same_law=(flight.info[schema.LAW_INFO_KEY] == schema.law_fingerprint()) if schema.LAW_INFO_KEY in flight.info else None,
     )
 
@@ -200,6 +202,9 @@ def summary(result: ReplayResult, profile_label: str = "flown") -> str:
     if result.same_law is False:
         lines.append("  note: the log was flown by another version of the control law (daemon/control source "
                      "differs): differences are expected, they are the changes to the law")
+    if result.ignored_param_changes:
+        lines.append(f"  note: {result.ignored_param_changes} gain change(s) made in flight were not applied: "
+                     "the replayed gains hold throughout")
     if result.missing_ticks:
         lines.append(f"  note: {result.missing_ticks} ticks missing from the log (recorder overrun), the first at tick "
                      f"{result.first_gap_seq}: the determinism check covers the ticks before it")

@@ -62,6 +62,7 @@ def test_replay_with_changed_gains_reports_differences(flown_log):
     assert by_name["hover_thrust"].n_differ == 0  # not affected by MPC_XY_P in the toy law
     assert ("MPC_XY_P", pytest.approx(0.95), pytest.approx(1.6)) == result.param_diffs[0]
     text = summary(result, "profile other")
+    assert result.ignored_param_changes == 1 and "1 gain change(s) made in flight were not applied" in text
     assert "MPC_XY_P" in text and "vel_sp_ned" in text and "open loop" in text
     assert "unchanged: " in text and "hover_thrust" in text.split("unchanged: ")[1]
 
