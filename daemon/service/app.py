@@ -90,8 +90,10 @@ class Source:
 
 
 class App:
-    def __init__(self, cfg: Config, config_path: str | None = None, *, socket_path: str | None = None, env: dict[str, str] | None = None) -> None:
+    def __init__(self, cfg: Config, config_path: str | None = None, *, socket_path: str | None = None, env: dict[str, str] | None = None,
+                 overrides: dict[str, Any] | None = None) -> None:
         self.cfg = cfg
+        self.overrides = {k: v for k, v in (overrides or {}).items() if v is not None}  # --profile/--connect, kept across reloads
         self.config_path = config_path
         self.env = env
         self.profile = cfg.control.profile
@@ -512,9 +514,11 @@ class App:
         sdnotify.reloading(env=self.env)
         path = self.config_path
         try:
-            new = load_config(path)
-            new = new.with_overrides(profile=self.profile if self.profile in new.profiles else None)
-            params = new.params(self.profile if self.profile in new.profiles else new.control.profile)
+            new = load_config(path).with_overrides(**self.overrides)
+            # the file's profile if the file changed it, else the one flown now (a `profile`
+            # command may have switched it) if it still exists
+            profile = new.control.profile if (new.control.profile != self.cfg.control.profile or self.profile not in new.profiles) else self.profile
+            params = new.params(profile)
         except (ConfigError, KeyError) as e:
             log.error("reload_rejected", file=path, error=str(e), kept=self.cfg.source)
             sdnotify.ready(self.sv.state.value, env=self.env)
@@ -524,7 +528,7 @@ class App:
             log.warning("reload_needs_restart", sections=changed)
         if new.control.rate_hz != self.cfg.control.rate_hz:
             self.clock.set_rate(new.control.rate_hz, time.monotonic())
-        self.profile = self.profile if self.profile in new.profiles else new.control.profile
+        self.profile = profile
         self.controller.set_params(params)
         self.cfg = new
         self.sv = replace(self.sv, limits=limits_from_config(new))

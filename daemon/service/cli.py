@@ -37,7 +37,7 @@ def main(args: argparse.Namespace) -> int:
     from daemon.service.app import App
 
     try:
-        app = App(cfg, path, socket_path=args.socket)
+        app = App(cfg, path, socket_path=args.socket, overrides={"profile": args.profile, "url": args.connect})
         return asyncio.run(app.run())
     except RuntimeError as e:  # e.g. another daemon on the socket
         print(f"offboardd run: {e}", file=sys.stderr)

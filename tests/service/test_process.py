@@ -1,0 +1,74 @@
+"""``offboardd run`` as a process: SIGHUP reloads (bad file keeps the old config flying, a good
+one applies without a bump), SIGTERM while engaged hands the vehicle to Hold and exits cleanly."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+
+from daemon.sim.testing import start_sim
+from tests.service.harness import HOLD, daemon_process
+
+pytestmark = pytest.mark.timeout(200)
+
+
+def test_sighup_reload_and_sigterm_while_engaged(tmp_path):
+    with start_sim() as sim, daemon_process(sim, tmp=str(tmp_path)) as d:
+        st = d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN")
+        assert st["profile"] == "sim"
+        g = sim.control.truth()["pos_ned"]
+        rep = d.ctl("takeoff", alt_m=2.0)
+        assert rep["ok"], rep
+        d.wait_ready(lambda s: s["state"] == "engaged")
+        sim.control.wait_for(lambda t: t["pos_ned"][2] < g[2] - 1.7 and abs(t["vel_ned"][2]) < 0.2, 20.0)
+        good_text = open(d.config_path).read()
+
+        # a bad file: rejected with the reason, the old config keeps flying
+        with open(d.config_path, "w") as f:
+            f.write(good_text.replace("rate_hz: 50", "rate_hz: 5000"))
+        z0 = sim.control.truth()["pos_ned"][2]
+        os.kill(d.proc.pid, signal.SIGHUP)
+        sim.control.sleep_sim(1.0)
+        ev = [e for e in d.log_events() if e.get("event") == "reload_rejected"]
+        assert ev and "rate_hz" in ev[-1]["error"]
+        st = d.ctl("status")["state"]
+        assert st["state"] == "engaged" and st["loop"]["rate_hz"] == 50.0 and st["profile"] == "sim"
+        assert sim.control.truth()["mode"] == "OFFBOARD"
+
+        # a good file changing the profile: applied between ticks, no bump
+        with open(d.config_path, "w") as f:
+            f.write(good_text.replace("rate_hz: 50", "rate_hz: 50\n  profile: sitl_sih_quadx"))
+        os.kill(d.proc.pid, signal.SIGHUP)
+        zs = [sim.control.sleep_sim(0.2)["pos_ned"][2] for _ in range(10)]
+        st = d.ctl("status")["state"]
+        assert [e for e in d.log_events() if e.get("event") == "reloaded"], d.tail()
+        assert st["profile"] == "sitl_sih_quadx" and st["state"] == "engaged"
+        assert max(abs(z - z0) for z in zs) < 0.3, zs
+
+        # SIGTERM while engaged: Hold first, then a clean exit
+        t0 = time.monotonic()
+        os.kill(d.proc.pid, signal.SIGTERM)
+        rc = d.proc.wait(timeout=15.0)
+        took = time.monotonic() - t0
+        print(f"sigterm: exit {rc} after {took:.2f} s wall")
+        assert rc == 0, d.tail()
+        tr = sim.control.wait_for(lambda t: t["mode"] == HOLD, 3.0)
+        assert not tr["crashed"]
+        tr = sim.control.sleep_sim(2.0)
+        assert tr["mode"] == HOLD and tr["armed"] and not tr["crashed"]
+        events = [e.get("event") for e in d.log_events()]
+        assert "shutdown_hold" in events and "offboardd_stopped" in events
+        assert not os.path.exists(d.sock)
+
+
+def test_bad_config_exits_78(tmp_path):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("control:\n  rate_hz: nope\n")
+    p = subprocess.run([os.sys.executable, "-m", "daemon", "run", "--config", str(cfg), "--socket", str(tmp_path / "s.sock")],
+                       capture_output=True, timeout=60)
+    assert p.returncode == 78
+    assert b"rate_hz" in p.stderr
