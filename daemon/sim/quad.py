@@ -12,6 +12,15 @@ Flight-stack inputs (what PX4 flies this step):
   fly_position(pos_ned, vel_ned, acc_ned, yaw_rad, yaw_rate_rad_s=nan)   offboard pos/vel/acc
   fly_hold()  fly_takeoff(alt_m)  fly_land()  fly_rtl(home_ned, alt_m)  fly_descend()
   fly_sticks(sticks)   POSCTL (sticks: .roll .pitch .yaw .throttle or a 4-sequence)
+  set_armed(bool)      the commander's decision (no checks here)
+Outputs: ``truth`` (Truth, exact), ``estimate`` (Estimate, what PX4 publishes: noisy, delayed,
+validity flags, reset counters), ``landed`` / ``ground_contact`` / ``maybe_landed`` (PX4's land
+detector chain; the commander disarms COM_DISARM_LAND after ``landed``), ``auto_done`` (take-off
+altitude reached within NAV_MC_ALT_RAD, or landed in land/RTL/descend), ``attitude_setpoint``
+(ATTITUDE_TARGET), ``pos_sp``/``vel_sp``/``acc_sp`` (POSITION_TARGET_LOCAL_NED, NaN = unused),
+``hover_thrust``, ``takeoff_state``, ``mode``, ``home_ned`` (estimate at arming), ``params``.
+Faults: set_wind, fail_motor, kill_battery, jump_estimate, freeze_estimate, set_estimate_valid.
+Parameters: set_param(PX4 name, value) for the MC_*/MPC_*/LNDMC_*/... the controllers read.
 """
 
 from __future__ import annotations
