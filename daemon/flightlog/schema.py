@@ -145,6 +145,8 @@ def us(t_s: float) -> int:
 
 def vec(a: Any, n: int) -> tuple[float, ...]:
     """An array-like of n numbers as a tuple of floats (raises ValueError on a wrong shape)."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.shape == (n,):
+        return tuple(a.tolist())  # the common case, and the fast one (record_tick runs per tick)
     values = tuple(float(x) for x in np.asarray(a, dtype=float).reshape(-1))
     if len(values) != n:
         raise ValueError(f"expected {n} values, got {len(values)}")
