@@ -1,0 +1,132 @@
+"""The control socket against the real App (no vehicle connected): every request answered,
+bad requests change nothing, bounded lines, many clients."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import stat
+import tempfile
+
+import pytest
+
+from daemon.config import loads
+from daemon.service import supervisor as S
+from daemon.service.app import App
+from daemon.service.socket_server import serve
+
+pytestmark = pytest.mark.timeout(60)
+
+
+async def _client(path):
+    return await asyncio.open_unix_connection(path, limit=1 << 22)
+
+
+async def _req(path, line: bytes):
+    r, w = await _client(path)
+    w.write(line)
+    await w.drain()
+    rep = await asyncio.wait_for(r.readline(), 5.0)
+    w.close()
+    return json.loads(rep)
+
+
+def _app(tmp, text=""):
+    cfg = loads("limits:\n  max_request_bytes: 2048\nsocket:\n  max_clients: 4\n" + text, "t.yaml")
+    return App(cfg, None, socket_path=os.path.join(tmp, "s.sock"), env={})
+
+
+def test_requests_answered_and_bad_ones_change_nothing():
+    async def main():
+        with tempfile.TemporaryDirectory() as tmp:
+            app = _app(tmp)
+            srv = await serve(app, app.socket_path, 0o660, 4)
+            try:
+                assert stat.S_IMODE(os.stat(app.socket_path).st_mode) == 0o660
+                rep = await _req(app.socket_path, b'{"cmd": "status"}\n')
+                assert rep["ok"] and rep["state"]["state"] == "disconnected"
+                before = app.sv
+                for bad, word in [
+                    (b"not json\n", "malformed JSON"),
+                    (b'{"cmd": "fly"}\n', "unknown command"),
+                    (b'{"cmd": "goto", "n": 1, "e": 2}\n', "'d'"),
+                    (b'{"cmd": "goto", "n": 1, "e": 2, "d": NaN}\n', "non-finite"),
+                    (b'{"cmd": "velocity", "vn": 99, "ve": 0, "vd": 0}\n', "vn"),
+                    (b'[1, 2]\n', "JSON object"),
+                    (b'{"cmd": "engage", "mode": "OFFBOARD"}\n', "no vehicle"),
+                    (b'{"cmd": "goto", "n": 1, "e": 2, "d": -3}\n', "not engaged"),
+                    (b'{"cmd": "release"}\n', "not engaged"),
+                    (b'{"cmd": "hold"}\n', "no vehicle"),
+                    (b'{"cmd": "profile", "name": "nope"}\n', "profile"),
+                ]:
+                    rep = await _req(app.socket_path, bad)
+                    assert rep["ok"] is False and word in rep["error"], (bad, rep)
+                    assert app.sv == before and app.source is None and app.profile == "sim"
+                rep = await _req(app.socket_path, b'{"cmd": "profile", "name": "sitl_sih_quadx"}\n')
+                assert rep["ok"] and app.profile == "sitl_sih_quadx"
+                # several requests on one connection, each answered in order
+                r, w = await _client(app.socket_path)
+                w.write(b'{"cmd": "status"}\n{"cmd": "bogus"}\n{"cmd": "status"}\n')
+                await w.drain()
+                reps = [json.loads(await asyncio.wait_for(r.readline(), 5.0)) for _ in range(3)]
+                assert [x["ok"] for x in reps] == [True, False, True]
+                w.close()
+            finally:
+                await srv.close()
+            assert not os.path.exists(app.socket_path)
+    asyncio.run(main())
+
+
+def test_line_too_long_and_too_many_clients():
+    async def main():
+        with tempfile.TemporaryDirectory() as tmp:
+            app = _app(tmp)
+            srv = await serve(app, app.socket_path, 0o660, 4)
+            try:
+                r, w = await _client(app.socket_path)
+                w.write(b'{"cmd": "status", "x": "' + b"a" * 5000 + b'"}\n')
+                await w.drain()
+                rep = json.loads(await asyncio.wait_for(r.readline(), 5.0))
+                assert not rep["ok"] and "longer than 2048" in rep["error"]
+                assert await asyncio.wait_for(r.read(), 5.0) == b""  # closed
+                w.close()
+                # four clients at once are served; a fifth is told and closed
+                conns = [await _client(app.socket_path) for _ in range(4)]
+                await asyncio.sleep(0.05)
+                r5, w5 = await _client(app.socket_path)
+                rep = json.loads(await asyncio.wait_for(r5.readline(), 5.0))
+                assert not rep["ok"] and "too many clients" in rep["error"]
+                for r_, w_ in conns:
+                    w_.write(b'{"cmd": "status"}\n')
+                    await w_.drain()
+                for r_, w_ in conns:
+                    assert json.loads(await asyncio.wait_for(r_.readline(), 5.0))["ok"]
+                    w_.close()
+                await asyncio.sleep(0.05)
+                assert (await _req(app.socket_path, b'{"cmd": "status"}\n'))["ok"]
+                assert app.sv.state == S.State.DISCONNECTED
+            finally:
+                await srv.close()
+    asyncio.run(main())
+
+
+def test_live_socket_is_not_stolen_and_stale_one_is_replaced():
+    async def main():
+        with tempfile.TemporaryDirectory() as tmp:
+            app = _app(tmp)
+            srv = await serve(app, app.socket_path, 0o660, 4)
+            try:
+                with pytest.raises(RuntimeError, match="another daemon"):
+                    await serve(app, app.socket_path, 0o660, 4)
+            finally:
+                await srv.close()
+            # a stale socket file (no one listening) is replaced
+            import socket as so
+            s = so.socket(so.AF_UNIX, so.SOCK_STREAM)
+            s.bind(app.socket_path)
+            s.close()
+            srv = await serve(app, app.socket_path, 0o660, 4)
+            assert (await _req(app.socket_path, b'{"cmd": "status"}\n'))["ok"]
+            await srv.close()
+    asyncio.run(main())
