@@ -183,7 +183,7 @@ class DaemonProc:
 
 
 @contextlib.contextmanager
-def daemon_process(sim: SimHandle, config: str = "", tmp: str | None = None) -> Any:
+def daemon_process(sim: SimHandle, config: str = "", tmp: str | None = None, env_extra: dict[str, str] | None = None) -> Any:
     tmp = tmp or tempfile.mkdtemp(prefix="offboardd-test-")
     cfg_path = os.path.join(tmp, "offboardd.yaml")
     with open(cfg_path, "w") as f:
@@ -192,6 +192,7 @@ def daemon_process(sim: SimHandle, config: str = "", tmp: str | None = None) -> 
     log_path = os.path.join(tmp, "daemon.log")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("NOTIFY_SOCKET", None)
+    env.update(env_extra or {})
     with open(log_path, "wb") as err:
         proc = subprocess.Popen([sys.executable, "-m", "daemon", "run", "--config", cfg_path, "--connect", sim.mavlink_url, "--socket", sock],
                                 stdout=err, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True, env=env)

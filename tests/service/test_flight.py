@@ -72,3 +72,35 @@ def test_takeoff_hover_goto_waypoints_velocity_expiry_land():
             assert not tr["crashed"]
             await h.until_state(lambda a: not a.sv.commanding, 5.0)
     asyncio.run(main())
+
+
+def test_follow_target():
+    async def main():
+        async with daemon_with_sim() as h:
+            g = (await h.truth())["pos_ned"]
+            await h.takeoff(2.0)
+            # a target walking east at 1 m/s, updates at 5 Hz (sim time), offset 1 m north of it
+            tr = await h.truth()
+            start = tr["pos_ned"]
+            t0 = tr["t_s"]
+            errs = []
+            while True:
+                tr = await h.truth()
+                el = tr["t_s"] - t0
+                if el > 8.0:
+                    break
+                target = (start[0] - 1.0, start[1] + 1.0 * el, g[2] - 2.0)
+                await h.ok("follow", n=target[0], e=target[1], d=target[2], vn=0.0, ve=1.0, vd=0.0, offset=[1.0, 0.0, 0.0])
+                if el > 5.0:  # settled behind the target: judged on truth against target + offset
+                    want = (target[0] + 1.0, target[1], target[2])
+                    errs.append(dist(tr["pos_ned"], want))
+                await h.sleep_sim(0.2)
+            print(f"follow: max error {max(errs):.2f} m over the last 3 s, mean {sum(errs) / len(errs):.2f} m")
+            assert errs and max(errs) < 0.6
+            assert h.app.sv.state == S.State.ENGAGED
+            # updates stop: the follow setpoint expires (failsafe.setpoint_ttl_s) -> Hold
+            await h.until_state(lambda a: a.sv.state == S.State.FAILSAFE, 5.0)
+            assert h.app.sv.last_failsafe.reason == "setpoint_expired"
+            tr = await h.wait_truth(lambda t: t["mode"] == HOLD, 3.0)
+            assert not tr["crashed"]
+    asyncio.run(main())

@@ -10,6 +10,8 @@ import time
 
 import pytest
 
+import socket
+
 from daemon.sim.testing import start_sim
 from tests.service.harness import HOLD, daemon_process
 
@@ -17,14 +19,24 @@ pytestmark = pytest.mark.timeout(200)
 
 
 def test_sighup_reload_and_sigterm_while_engaged(tmp_path):
-    with start_sim() as sim, daemon_process(sim, tmp=str(tmp_path)) as d:
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify.sock"))
+    notify.settimeout(0.05)
+    env = {"NOTIFY_SOCKET": str(tmp_path / "notify.sock"), "WATCHDOG_USEC": "2000000"}
+    with start_sim() as sim, daemon_process(sim, tmp=str(tmp_path), env_extra=env) as d:
         st = d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN")
         assert st["profile"] == "sim"
+        msgs = _drain(notify)
+        assert any("READY=1" in m for m in msgs), msgs
+        assert any("STATUS=standby" in m for m in msgs), msgs
         g = sim.control.truth()["pos_ned"]
         rep = d.ctl("takeoff", alt_m=2.0)
         assert rep["ok"], rep
         d.wait_ready(lambda s: s["state"] == "engaged")
         sim.control.wait_for(lambda t: t["pos_ned"][2] < g[2] - 1.7 and abs(t["vel_ned"][2]) < 0.2, 20.0)
+        msgs = _drain(notify)
+        assert any("STATUS=engaged AUTO" in m for m in msgs), msgs
+        assert sum("WATCHDOG=1" in m for m in msgs) >= 2, msgs  # while the loop is healthy
         good_text = open(d.config_path).read()
 
         # a bad file: rejected with the reason, the old config keeps flying
@@ -63,6 +75,15 @@ def test_sighup_reload_and_sigterm_while_engaged(tmp_path):
         events = [e.get("event") for e in d.log_events()]
         assert "shutdown_hold" in events and "offboardd_stopped" in events
         assert not os.path.exists(d.sock)
+
+
+def _drain(sock: socket.socket) -> list[str]:
+    out = []
+    while True:
+        try:
+            out.append(sock.recv(4096).decode())
+        except (socket.timeout, BlockingIOError):
+            return out
 
 
 def test_bad_config_exits_78(tmp_path):
