@@ -273,8 +273,7 @@ class Commander:
         self._took_off = False
         self._landed_since = None
         self.quad.set_armed(True)
-        if self.home_ned is None or True:  # PX4 sets home on arming
-            self._set_home(t_s)
+        self._set_home(t_s)  # PX4 sets home again on arming
         self._event(t_s, "armed", nav=self.nav.name)
         self._apply_nav(t_s, entering=True)
         return ACCEPTED
@@ -503,7 +502,11 @@ class Commander:
             self.flying = "land"
         elif nav == Nav.AUTO_RTL:
             home = self.home_ned if self.home_ned is not None else np.zeros(3)
-            q.fly_rtl(home, self.params.f("RTL_RETURN_ALT"))
+            pos = self._est_pos()
+            alt = self.params.f("RTL_RETURN_ALT")
+            if math.hypot(pos[0] - home[0], pos[1] - home[1]) < self.params.f("RTL_MIN_DIST"):
+                alt = max(0.0, float(home[2] - pos[2]))  # close to home: no climb (RTL_MIN_DIST)
+            q.fly_rtl(home, alt)
             self.flying = "rtl"
         elif nav.is_manual:
             if self.rc.active:
@@ -593,7 +596,7 @@ class Commander:
         if t_s < self.boot.local_position_s:
             return 0
         if self._landed() or not self.armed:
-            return 1 if self._landed() or not self.armed else 2
+            return 1
         if self.nav == Nav.AUTO_TAKEOFF:
             return 3
         if self.nav == Nav.AUTO_LAND or self.flying in ("land", "descend"):

@@ -164,9 +164,13 @@ class ControlHandler:
             if not rc.connected:
                 rc.lost = False
         if "lost" in req:
-            rc.lost = _bool(req, "lost", False)
-            if rc.lost:
-                rc.connected = True if rc.connected else rc.connected
+            lost = _bool(req, "lost", False)
+            if lost and not rc.connected:
+                raise RequestError("field 'lost': the transmitter is off, so there is no signal to lose "
+                                   "(send rc connected=true, sticks or mode_switch first)")
+            rc.lost = lost
+        if "connected" not in req and "lost" not in req:
+            raise RequestError("rc needs field 'connected' or 'lost' (true/false)")
         return {"connected": rc.connected, "lost": rc.lost}
 
     def cmd_shutdown(self, req: dict[str, Any]) -> dict[str, Any]:

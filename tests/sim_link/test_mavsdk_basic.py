@@ -12,7 +12,8 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.action import ActionError, ActionResult
 from mavsdk.plugins.param import ParamError
-from mavsdk.plugins.telemetry import FlightMode
+from mavsdk.plugins.offboard import PositionNedYaw
+from mavsdk.plugins.telemetry import FlightMode, LandedState
 
 from daemon.sim.testing import start_sim
 from tests.sim_link.helpers import Collector, connect, direct_fields, dist
@@ -85,11 +86,25 @@ def test_takeoff_hover_in_hold_and_land() -> None:
                 tr = d.truth()
                 # PX4's "5 m" take-offs ended at 4.4-5.8 m true altitude (its estimate errs too)
                 assert 2.2 < -(tr["pos_ned"][2] - ground_d) < 3.8
+                assert await d.tel.in_air()
                 # hold: sit there (PX4 wanders 0.1-0.3 m/s following its estimate)
                 p0 = tr["pos_ned"]
                 tr = sim.control.sleep_sim(4.0)
                 assert tr["mode"] == "AUTO_LOITER" and not tr["crashed"]
                 assert dist(tr["pos_ned"], p0) < 1.0
+                # position offboard (SET_POSITION_TARGET_LOCAL_NED): 2 m north of the estimate
+                est = tr["estimate"]["pos_ned"]
+                yaw = await d.yaw_deg()
+                target = PositionNedYaw(est[0] + 2.0, est[1], est[2], yaw)
+                await d.offboard.set_position_ned(target)
+                sim.control.sleep_sim(1.0)
+                await d.offboard.start()
+                tr = sim.control.sleep_sim(8.0)
+                assert tr["mode"] == "OFFBOARD" and tr["flying"] == "offboard_position"
+                moved = [a - b for a, b in zip(tr["estimate"]["pos_ned"], est)]
+                assert abs(moved[0] - 2.0) < 0.4 and abs(moved[1]) < 0.4 and abs(moved[2]) < 0.4, moved
+                await d.offboard.stop()  # MAVSDK commands Hold
+                sim.control.wait_for(lambda t: t["mode"] == "AUTO_LOITER", sim_timeout_s=2)
                 # arming is refused in LAND even if it were asked for; then land and auto-disarm
                 await d.action.land()
                 await d.wait_mode(FlightMode.LAND, 3)
@@ -99,6 +114,7 @@ def test_takeoff_hover_in_hold_and_land() -> None:
                 await d.wait("disarmed by landing", disarmed, sim_timeout_s=40)
                 tr = d.truth()
                 assert tr["on_ground"] and not tr["crashed"] and tr["time_in_air_s"] > 5
+                assert (await d.tel.landed_state()) == LandedState.ON_GROUND
                 events, _ = sim.control.events()
                 assert any(e["event"] == "disarmed" and e["reason"] == "landing" for e in events)
     asyncio.run(body())
