@@ -185,6 +185,7 @@ class Autopilot:
                 "xy_reset_counter": e.xy_reset_counter, "z_reset_counter": e.z_reset_counter,
             },
             "battery_remaining": self.battery_remaining,
+            "wind_ned": _list(getattr(tr, "wind_ned", (0.0, 0.0, 0.0))),
             "rc": {"connected": self.rc.connected, "lost": self.rc.lost,
                    "sticks": [self.rc.sticks.roll, self.rc.sticks.pitch, self.rc.sticks.yaw, self.rc.sticks.throttle],
                    "switch_slot": self.rc.switch_slot},

@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from daemon.sim.testing import SimError, start_sim
+from daemon.sim.testing import SimClient, SimError, start_sim
 
 PY = [sys.executable, "-m", "daemon", "sim"]
 FREE = ["--mavlink-bind-port", "0", "--gcs-bind-port", "0", "--control-port", "0"]
@@ -50,11 +50,14 @@ def _start_and_read_ready(args: list[str]) -> tuple[subprocess.Popen[bytes], dic
 @pytest.mark.timeout(60)
 def test_instance_offsets_ports_like_px4_and_sigterm_exits_0() -> None:
     n = 151  # far from the ports a real SITL or another test would use
-    p, info = _start_and_read_ready(["--instance", str(n), "--instant"])
+    p, info = _start_and_read_ready(["--instance", str(n), "--instant", "--wind", "3,-1,0", "--seed", "4"])
     try:
         assert info["mavlink_target"] == 14540 + n and info["mavlink_bind"] == 14580 + n
         assert info["gcs_target"] == 14550 and info["gcs_bind"] == 18570 + n
         assert info["control_port"] == 14700 + n
+        client = SimClient(info["control_port"])
+        assert client.truth()["wind_ned"] == pytest.approx([3.0, -1.0, 0.0])  # no gusts asked for
+        client.close()
     finally:
         os.killpg(p.pid, signal.SIGTERM)
         assert p.wait(timeout=10) == 0

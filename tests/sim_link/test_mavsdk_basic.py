@@ -161,6 +161,22 @@ def test_set_rate_changes_the_stream() -> None:
                 assert 25 < r_back < 35, r_back
                 st = sim.control.status()["links"]["onboard"]["intervals_us"]
                 assert st["ODOMETRY"] == 33333
+                # REQUEST_MESSAGE: answered with an ACK and the message; unknown ids are denied
+                # (HOME_POSITION's 0.5 Hz stream switched off first: interval -1)
+                acks = Collector(d.direct.subscribe_message("COMMAND_ACK"), direct_fields)
+                await d.send_command_long(511, 242, -1)  # MAV_CMD_SET_MESSAGE_INTERVAL off
+                sim.control.sleep_sim(0.2)
+                homes = Collector(d.direct.subscribe_message("HOME_POSITION"))
+                sim.control.sleep_sim(2.5)
+                assert homes.count() == 0
+                await d.send_command_long(512, 242)  # MAV_CMD_REQUEST_MESSAGE HOME_POSITION
+                await d.send_command_long(512, 12345)
+                await d.wait("COMMAND_ACKs", lambda: _true(len(acks.items) >= 3), 2)
+                results = sorted(a["result"] for _, a in acks.items if a["command"] == 512)
+                assert results == [0, 2]  # ACCEPTED, DENIED
+                await d.wait("requested HOME_POSITION", lambda: _true(homes.count() == 1), 1)
+                await acks.stop()
+                await homes.stop()
     asyncio.run(body())
 
 
@@ -211,6 +227,8 @@ def test_stick_override_from_hold_in_flight() -> None:
                 t1 = d.truth()
                 assert t1["pos_ned"][0] - t0["pos_ned"][0] > 0.5  # pitch forward flies north
                 sim.control.sticks()
+                await d.action.hold()  # MAVSDK's hold(): DO_SET_MODE AUTO.LOITER
+                sim.control.wait_for(lambda t: t["mode"] == "AUTO_LOITER", sim_timeout_s=1)
     asyncio.run(body())
 
 
@@ -236,3 +254,7 @@ def test_gcs_link_carries_telemetry_and_commands() -> None:
                 assert st["gcs"]["received"].get("COMMAND_LONG", 0) >= 2
                 assert st["onboard"]["received"].get("COMMAND_LONG", 0) == 0
     asyncio.run(body())
+
+
+async def _true(v: bool) -> bool:
+    return v
