@@ -20,7 +20,18 @@ pytestmark = pytest.mark.timeout(300)
 LAND = "AUTO_LAND"
 
 
-async def _case(h, name, inject, clear, reason, bound_s, want_mode=HOLD, reengage=True, times=None):
+async def _mode_source(h, t0: float, nav: str) -> str:
+    """Who put the vehicle into ``nav`` after t0: "command" (us) or PX4's own failsafe."""
+    events, _ = await asyncio.to_thread(h.sim.control.events)
+    for e in events:
+        if e.get("event") == "mode" and e.get("nav") == nav and e["t_s"] >= t0:
+            return e.get("source", "?")
+        if e.get("event") == "failsafe" and e["t_s"] >= t0:
+            return f"failsafe:{e.get('reason')}"
+    return "none"
+
+
+async def _case(h, name, inject, clear, reason, bound_s, want_mode=HOLD, reengage=True, times=None, by="command"):
     t0 = (await h.truth())["t_s"]
     await inject()
     tr = await h.wait_truth(lambda t: t["mode"] == want_mode, bound_s)
@@ -32,6 +43,8 @@ async def _case(h, name, inject, clear, reason, bound_s, want_mode=HOLD, reengag
         times[name] = round(dt, 2)
     assert fs.reason in ((reason,) if isinstance(reason, str) else reason), (name, fs)
     assert not tr["crashed"]
+    src = await _mode_source(h, t0, want_mode)
+    assert src.startswith(by), (name, src)
     if clear is not None:
         await clear()
     if reengage:
@@ -46,8 +59,7 @@ async def _case(h, name, inject, clear, reason, bound_s, want_mode=HOLD, reengag
 
 CONFIG = """
 failsafe:
-  link_lost_s: 1.0
-  tilt_max_deg: 20
+  link_lost_s: 1.6  # heartbeats come at 1 Hz
   geofence:
     down_m: [-4.0, 5.0]
 """
@@ -61,12 +73,10 @@ def test_recoverable_failsafes():
             await h.takeoff(2.0)
             await _case(h, "position_stale", lambda: h.inject("position_stop", on=True), lambda: h.inject("position_stop", on=False), "position_stale", 1.5, times=times)
             await _case(h, "reset_jump", lambda: h.inject("estimate_jump", dn=4.0, de=0.0, dd=0.0, count_reset=True), None, "reset_jump", 1.0, times=times)
-            await _case(h, "link_lost", lambda: h.inject("heartbeat_stop", on=True), lambda: h.inject("heartbeat_stop", on=False), "link_lost", 2.0, times=times)
+            await _case(h, "link_lost", lambda: h.inject("heartbeat_stop", on=True), lambda: h.inject("heartbeat_stop", on=False), "link_lost", 2.5, times=times)
             # whole link down: our Hold cannot arrive; PX4's own offboard loss (COM_OBL_RC_ACT=5) holds
-            await _case(h, "link_drop", lambda: h.inject("link_drop", on=True), lambda: h.inject("link_drop", on=False), ("position_stale", "attitude_stale"), 2.0, times=times)
+            await _case(h, "link_drop", lambda: h.inject("link_drop", on=True), lambda: h.inject("link_drop", on=False), ("position_stale", "attitude_stale"), 2.0, times=times, by="failsafe:offboard_lost")
             assert h.app.sv.state == S.State.ENGAGED
-            # tilt: a hard acceleration tilts beyond 20 deg
-            await _case(h, "tilt", lambda: h.ok("velocity", vn=6.0, ve=0.0, vd=0.0, ttl_s=5.0), None, "tilt", 4.0, times=times)
             assert h.app.sv.state == S.State.ENGAGED
             # geofence: climb through the ceiling at 4 m; Hold overshoots a little, and engaging
             # outside the fence is refused
@@ -102,3 +112,25 @@ failsafe:
             assert rep["ok"] and rep["state"]["last_failsafe"]["reason"] == "battery_low"
     asyncio.run(main())
     print("fs_times", times)
+
+
+def test_tilt_on_motor_failure():
+    """A motor stops: the vehicle tilts beyond the bound; the daemon lets go at once and commands
+    Hold. (A quadrotor without a motor is not flyable, by PX4's Hold either: no claim about
+    the landing, only that the daemon acts and keeps running.)"""
+
+    async def main():
+        async with daemon_with_sim("failsafe:\n  tilt_max_deg: 50\n") as h:
+            await h.takeoff(3.0)
+            t0 = (await h.truth())["t_s"]
+            await h.inject("motor_fail", motor=0)
+            await h.until_state(lambda a: a.sv.state == S.State.FAILSAFE, 3.0)
+            fs = h.app.sv.last_failsafe
+            tr = await h.truth()
+            print(f"fs_times tilt: reason={fs.reason} value={fs.value:.1f} bound={fs.bound} at {fs.t_s - h.app.sv.since_s:.2f}; truth {tr['mode']} t={tr['t_s'] - t0:.2f} s sim")
+            assert fs.reason == "tilt" and fs.value > 50.0
+            assert not h.app.sv.commanding
+            await h.wait_truth(lambda t: t["mode"] == HOLD or t["crashed"] or not t["armed"], 3.0)
+            assert (await _mode_source(h, t0, HOLD)) in ("command", "none")
+            assert (await h.ctl("status"))["ok"]  # still running and answering
+    asyncio.run(main())

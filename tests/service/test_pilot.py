@@ -96,7 +96,11 @@ def test_loop_stall_detected_then_estimate_invalid_lands():
             time.sleep(0.5)  # the event loop is blocked: no tick, MAVSDK would re-send the last setpoint
             await asyncio.sleep(0)
             tr = await h.wait_truth(lambda t: t["mode"] == HOLD, 2.0)
-            print(f"fs_times loop_stall: -> {tr['mode']} after {tr['t_s'] - t0:.2f} s sim (stall 0.5 s)")
+            # the watchdog acted during the stall (a thread), not when the loop came back
+            events, _ = await asyncio.to_thread(h.sim.control.events)
+            hold_t = min(e["t_s"] for e in events if e.get("event") == "mode" and e.get("nav") == HOLD and e["t_s"] >= t0)
+            print(f"fs_times loop_stall: Hold {hold_t - t0:.2f} s sim after the last tick (stall 0.5 s, bound {h.app.cfg.failsafe.loop_stall_s} s)")
+            assert hold_t - t0 < 0.5
             await h.until_state(lambda a: a.sv.state == S.State.FAILSAFE, 2.0)
             assert h.app.sv.last_failsafe.reason == "loop_stalled"
             assert h.app.watchdog.trips == 1

@@ -62,6 +62,7 @@ def test_sighup_reload_and_sigterm_while_engaged(tmp_path):
         assert max(abs(z - z0) for z in zs) < 0.3, zs
 
         # SIGTERM while engaged: Hold first, then a clean exit
+        t_sim = sim.control.truth()["t_s"]
         t0 = time.monotonic()
         os.kill(d.proc.pid, signal.SIGTERM)
         rc = d.proc.wait(timeout=15.0)
@@ -72,6 +73,9 @@ def test_sighup_reload_and_sigterm_while_engaged(tmp_path):
         assert not tr["crashed"]
         tr = sim.control.sleep_sim(2.0)
         assert tr["mode"] == HOLD and tr["armed"] and not tr["crashed"]
+        events, _ = sim.control.events()
+        after = [e for e in events if e["t_s"] >= t_sim and e.get("event") in ("mode", "failsafe")]
+        assert after and after[0].get("event") == "mode" and after[0].get("source") == "command", after  # our Hold, not PX4's offboard loss
         events = [e.get("event") for e in d.log_events()]
         assert "shutdown_hold" in events and "offboardd_stopped" in events
         assert not os.path.exists(d.sock)
