@@ -1,0 +1,311 @@
+"""Runtime of the daemon against the built-in simulated vehicle, over real MAVLink on loopback.
+
+    /work/venv/bin/python bench/runtime.py [--rates 50,100,250] [--seconds 60] [--idle-seconds 20]
+                                           [--soak-minutes 10] [--write-docs]
+
+For each control rate: a fresh simulated vehicle (bench/simtap.py: ``offboardd sim`` with timing
+taps on its onboard link) and the daemon as its own process (bench/daemonprobe.py: ``offboardd
+run`` with a per-tick record). First idle-connected (STANDBY, telemetry flowing) for
+``--idle-seconds``, then take off to 2 m, hover in OFFBOARD and measure for ``--seconds``:
+
+- rate achieved, wake-up lateness against the absolute deadline (jitter) p50/p99/max, overruns
+  (deadlines skipped), drift (median lateness over the last tenth of the window minus the first),
+- age of the position sample at compute time (daemon's clock: tick start - MAVSDK callback),
+- end-to-end at the vehicle: ODOMETRY datagram handed to the kernel by the vehicle -> kernel
+  receive timestamp (SO_TIMESTAMPNS) of the SET_ATTITUDE_TARGET that was computed from that
+  sample (matched by the daemon's record: sample timestamp used, and the values sent). Also
+  "read": when the sim's 4 ms physics step picked the datagram up.
+- CPU % of one core (utime+stime of all the daemon's threads / wall) and peak RSS (VmHWM),
+  engaged and idle.
+Then, with ``--soak-minutes`` > 0: plain ``offboardd run`` at 100 Hz hovering for that long,
+VmRSS every 10 s: growth and slope after the first minute.
+
+Last line: ``runtime key=value ...``. Every process started is killed on exit; loopback only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from typing import Any
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from bench import benchlib as B  # noqa: E402
+from bench.simtap import decode_attitude_targets, start_simtap  # noqa: E402
+
+SIM_PARAMS = {"COM_OBL_RC_ACT": 5}
+TAKEOFF_ALT_M = 2.0
+
+
+def euler_to_q(roll_deg: float, pitch_deg: float, yaw_deg: float) -> tuple[float, float, float, float]:
+    r, p, y = (math.radians(a) * 0.5 for a in (roll_deg, pitch_deg, yaw_deg))
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def match_setpoints(ticks: list[dict[str, Any]], att: list[tuple[float, float, tuple[float, ...]]]) -> list[tuple[dict[str, Any], float, float]]:
+    """Pair each SET_ATTITUDE_TARGET (first arrival; MAVSDK re-sends the last one at 20 Hz) with
+    the tick that computed it, by its values (thrust as float32, quaternion from the angles)."""
+    import bisect
+
+    sent = sorted((t for t in ticks if t["sent"]), key=lambda t: t["wall"])
+    walls = [t["wall"] for t in sent]
+    out = []
+    used: set[int] = set()
+    for kt, rt, (qw, qx, qy, qz, thr) in att:
+        if not math.isfinite(thr):
+            continue
+        arrived = kt if math.isfinite(kt) else rt
+        # same host, same clock: the tick ran at most 0.3 s before its setpoint arrived
+        lo, hi = bisect.bisect_left(walls, arrived - 0.3), bisect.bisect_right(walls, arrived + 0.002)
+        for k in range(hi - 1, lo - 1, -1):
+            t = sent[k]
+            if abs(t["thrust"] - thr) > 2e-7 * max(1.0, abs(thr)):
+                continue
+            q = euler_to_q(t["roll_deg"], t["pitch_deg"], t["yaw_deg"])
+            s = 1.0 if q[0] * qw + q[1] * qx + q[2] * qy + q[3] * qz >= 0 else -1.0
+            if max(abs(q[0] - s * qw), abs(q[1] - s * qx), abs(q[2] - s * qy), abs(q[3] - s * qz)) > 1e-5:
+                continue
+            if k not in used:  # later copies are MAVSDK's 20 Hz re-sends of the same setpoint
+                used.add(k)
+                out.append((t, kt, rt))
+            break
+    return out
+
+
+def analyse(rec: dict[str, Any], taps: dict[str, Any], w0: float, w1: float) -> dict[str, float]:
+    fields = rec["fields"]
+    ticks = [dict(zip(fields, (math.nan if v is None else v for v in row))) for row in rec["ticks"]]
+    win = [t for t in ticks if w0 <= t["wall"] <= w1]
+    f: dict[str, float] = {}
+    if len(win) < 2:
+        return {"ticks": len(win)}
+    period = rec["period_s"]
+    span = win[-1]["mono"] - win[0]["mono"]
+    f["rate_hz"] = (len(win) - 1) / span
+    late = [t["late_s"] * 1e3 for t in win]
+    f["jitter_p50_ms"] = B.pct(late, 50)
+    f["jitter_p99_ms"] = B.pct(late, 99)
+    f["jitter_max_ms"] = max(late)
+    f["overruns"] = int(win[-1]["overruns"] - win[0]["overruns"])
+    n10 = max(1, len(win) // 10)
+    f["drift_ms"] = B.pct(late[-n10:], 50) - B.pct(late[:n10], 50)
+    f["schedule_error_ms"] = (span - (len(win) - 1 + f["overruns"]) * period) * 1e3  # vs k*period
+    f["tick_p99_ms"] = B.pct([t["tick_s"] * 1e3 for t in win], 99)
+    ages = [t["state_age_s"] * 1e3 for t in win if math.isfinite(t["state_age_s"])]
+    f["state_age_p50_ms"] = B.pct(ages, 50)
+    f["state_age_p99_ms"] = B.pct(ages, 99)
+    # end to end at the vehicle
+    odom_sent: dict[int, float] = {}
+    for wall, usec in taps["odom"]:
+        odom_sent.setdefault(int(usec), wall)
+    dec = decode_attitude_targets(bytes.fromhex(h) for _, _, h in taps["att"])
+    att = [(kt, rt, q) for (kt, rt, _), q in zip(taps["att"], dec)]
+    # ticks a little before the window too: the first setpoints of the window come from them
+    matched = match_setpoints([t for t in ticks if w0 - 1.0 <= t["wall"] <= w1 + 1.0], att)
+    e2e, e2e_read, up, down = [], [], [], []
+    for t, kt, rt in matched:
+        if not math.isfinite(t["state_t_s"]):
+            continue
+        sent_wall = odom_sent.get(int(round(t["state_t_s"] * 1e6)))
+        if sent_wall is None:
+            continue
+        e2e.append((kt - sent_wall) * 1e3)
+        e2e_read.append((rt - sent_wall) * 1e3)
+        tick_start_wall = t["wall"] - t["tick_s"]  # the probe stamps the wall clock at the end of the tick
+        up.append((tick_start_wall - t["state_age_s"] - sent_wall) * 1e3)  # vehicle -> MAVSDK callback
+        down.append((kt - t["wall"]) * 1e3)  # end of the tick (set_attitude queued) -> vehicle
+    n_first = len(matched)
+    f["setpoints_sent"] = sum(1 for t in win if t["sent"])
+    f["setpoints_arrived_matched"] = n_first
+    f["e2e_samples"] = len(e2e)
+    f["e2e_p50_ms"] = B.pct(e2e, 50)
+    f["e2e_p99_ms"] = B.pct(e2e, 99)
+    f["e2e_max_ms"] = max(e2e) if e2e else math.nan
+    f["uplink_p50_ms"] = B.pct(up, 50)
+    f["uplink_p99_ms"] = B.pct(up, 99)
+    f["downlink_p50_ms"] = B.pct(down, 50)
+    f["downlink_p99_ms"] = B.pct(down, 99)
+    f["e2e_read_p50_ms"] = B.pct(e2e_read, 50)
+    f["e2e_read_p99_ms"] = B.pct(e2e_read, 99)
+    return f
+
+
+def run_rate(rate: float, seconds: float, idle_s: float, log: Any) -> dict[str, float]:
+    out: dict[str, float] = {"load_before": float(B.loadavg().split()[0])}
+    with start_simtap(params=SIM_PARAMS) as sim:
+        recpath = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"offboardd-bench-rec-{os.getpid()}-{int(rate)}.json")
+        tappath = recpath.replace("-rec-", "-taps-")
+        with B.daemon_proc(sim, B.daemon_config(rate), record=recpath) as d:
+            d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 60.0)
+            time.sleep(2.0)  # rates requested, parameter read done
+            pid = d.proc.pid
+            c0, t0 = B.cpu_seconds(pid), time.monotonic()
+            s0 = B.cpu_seconds(sim.proc.pid)
+            time.sleep(idle_s)
+            c1, t1 = B.cpu_seconds(pid), time.monotonic()
+            out["idle_cpu_pct"] = 100.0 * (c1 - c0) / (t1 - t0)
+            out["idle_rss_mb"] = B.mem_kb(pid)["VmRSS"] / 1024.0
+            out["sim_cpu_pct_idle"] = 100.0 * (B.cpu_seconds(sim.proc.pid) - s0) / (t1 - t0)
+            rep = d.ctl("takeoff", alt_m=TAKEOFF_ALT_M)
+            if not rep.get("ok"):
+                raise RuntimeError(f"takeoff refused: {rep}")
+            d.wait_ready(lambda s: s["state"] == "engaged", 60.0)
+            ground = sim.control.truth()["home_ned"][2] if sim.control.truth()["home_ned"] else 0.0
+            sim.control.wait_for(lambda t: t["pos_ned"][2] < ground - (TAKEOFF_ALT_M - 0.3) and abs(t["vel_ned"][2]) < 0.2, 40.0)
+            time.sleep(2.0)
+            sim.control.request("bench_record", on=True, clear=True)
+            w0 = time.time()
+            c0, t0, s0 = B.cpu_seconds(pid), time.monotonic(), B.cpu_seconds(sim.proc.pid)
+            time.sleep(seconds)
+            c1, t1 = B.cpu_seconds(pid), time.monotonic()
+            w1 = time.time()
+            out["sim_cpu_pct"] = 100.0 * (B.cpu_seconds(sim.proc.pid) - s0) / (t1 - t0)
+            sim.control.request("bench_record", on=False)
+            sim.control.request("bench_dump", path=tappath)
+            out["cpu_pct"] = 100.0 * (c1 - c0) / (t1 - t0)
+            mem = B.mem_kb(pid)
+            out["rss_mb"] = mem["VmRSS"] / 1024.0
+            out["peak_rss_mb"] = mem["VmHWM"] / 1024.0
+            st = d.ctl("status")["state"]
+            out["engaged_at_end"] = float(st["state"] == "engaged")
+            tr = sim.control.truth()
+            out["crashed"] = float(tr["crashed"])
+            B.stop_daemon(d)
+        with open(recpath) as f:
+            rec = json.load(f)
+        with open(tappath) as f:
+            taps = json.load(f)
+        for p in (recpath, tappath):
+            os.unlink(p)
+    out.update(analyse(rec, taps, w0, w1))
+    out["load_after"] = float(B.loadavg().split()[0])
+    return out
+
+
+def soak(minutes: float, rate: float = 100.0) -> dict[str, float]:
+    samples: list[tuple[float, float]] = []
+    with start_simtap(params=SIM_PARAMS) as sim:
+        with B.daemon_proc(sim, B.daemon_config(rate)) as d:
+            d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 60.0)
+            rep = d.ctl("takeoff", alt_m=TAKEOFF_ALT_M)
+            if not rep.get("ok"):
+                raise RuntimeError(f"takeoff refused: {rep}")
+            d.wait_ready(lambda s: s["state"] == "engaged", 60.0)
+            t0 = time.monotonic()
+            c0 = B.cpu_seconds(d.proc.pid)
+            while time.monotonic() - t0 < minutes * 60.0:
+                samples.append((time.monotonic() - t0, B.mem_kb(d.proc.pid)["VmRSS"] / 1024.0))
+                d.ctl("status")  # a client now and then, as a monitor would
+                time.sleep(10.0)
+            samples.append((time.monotonic() - t0, B.mem_kb(d.proc.pid)["VmRSS"] / 1024.0))
+            cpu = 100.0 * (B.cpu_seconds(d.proc.pid) - c0) / (time.monotonic() - t0)
+            hwm = B.mem_kb(d.proc.pid)["VmHWM"] / 1024.0
+            engaged = d.ctl("status")["state"]["state"] == "engaged"
+            B.stop_daemon(d)
+    after = [(t, r) for t, r in samples if t >= 60.0] or samples
+    n = len(after)
+    mt = sum(t for t, _ in after) / n
+    mr = sum(r for _, r in after) / n
+    den = sum((t - mt) ** 2 for t, _ in after)
+    slope = sum((t - mt) * (r - mr) for t, r in after) / den if den > 0 else 0.0  # MB/s
+    return {"soak_minutes": minutes, "soak_rate_hz": rate, "soak_rss_start_mb": samples[0][1],
+            "soak_rss_1min_mb": after[0][1], "soak_rss_end_mb": samples[-1][1], "soak_peak_rss_mb": hwm,
+            "soak_growth_after_1min_mb": after[-1][1] - after[0][1], "soak_slope_kb_per_min": slope * 1024 * 60,
+            "soak_cpu_pct": cpu, "soak_engaged_at_end": float(engaged)}
+
+
+def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float]], soaked: dict[str, float] | None, cmd: str) -> str:
+    cols = [("rate_hz", "rate achieved (Hz)"), ("jitter_p50_ms", "jitter p50 (ms)"), ("jitter_p99_ms", "jitter p99 (ms)"),
+            ("jitter_max_ms", "jitter max (ms)"), ("overruns", "overruns"), ("drift_ms", "drift (ms)"),
+            ("state_age_p50_ms", "state age p50 (ms)"), ("state_age_p99_ms", "state age p99 (ms)"),
+            ("e2e_p50_ms", "end-to-end p50 (ms)"), ("e2e_p99_ms", "end-to-end p99 (ms)"), ("e2e_max_ms", "end-to-end max (ms)"),
+            ("uplink_p50_ms", "sample: vehicle -> daemon callback p50 (ms)"), ("uplink_p99_ms", "... p99 (ms)"),
+            ("downlink_p50_ms", "setpoint: end of tick -> vehicle p50 (ms)"), ("downlink_p99_ms", "... p99 (ms)"),
+            ("tick_p99_ms", "tick run time p99 (ms)"),
+            ("e2e_read_p50_ms", "e2e to sim step p50 (ms)"), ("e2e_read_p99_ms", "e2e to sim step p99 (ms)"), ("e2e_samples", "e2e samples"),
+            ("cpu_pct", "CPU % of one core"), ("peak_rss_mb", "peak RSS (MB)"), ("idle_cpu_pct", "idle-connected CPU %"),
+            ("idle_rss_mb", "idle RSS (MB)"), ("sim_cpu_pct", "sim's CPU % (same host)"), ("load_before", "load avg (1 min) before"),
+            ("load_after", "load avg after")]
+    rates = sorted(per_rate)
+    lines = ["## Runtime (bench/runtime.py)", "", f"Command: `{cmd}`", "", B.machine_md(), "",
+             "| figure | " + " | ".join(f"{int(r)} Hz" for r in rates) + " |", "|---|" + "---|" * len(rates)]
+    for key, label in cols:
+        lines.append(f"| {label} | " + " | ".join(B.fmt(per_rate[r].get(key, math.nan), 2) for r in rates) + " |")
+    if soaked:
+        lines += ["", f"Soak: plain `offboardd run` at {int(soaked['soak_rate_hz'])} Hz hovering for {B.fmt(soaked['soak_minutes'], 1)} min: "
+                  f"RSS {B.fmt(soaked['soak_rss_start_mb'], 1)} MB at start, {B.fmt(soaked['soak_rss_1min_mb'], 1)} MB after 1 min, "
+                  f"{B.fmt(soaked['soak_rss_end_mb'], 1)} MB at the end (peak {B.fmt(soaked['soak_peak_rss_mb'], 1)} MB); "
+                  f"slope after the first minute {B.fmt(soaked['soak_slope_kb_per_min'], 1)} kB/min; CPU {B.fmt(soaked['soak_cpu_pct'], 1)} %."]
+    lines += ["", "Targets (100 Hz): p99 jitter < 1 ms, end-to-end p99 < 5 ms, < 10 % of one core, flat memory.", ""]
+    r100 = per_rate.get(100.0)
+    notes = []
+    if r100:
+        if not r100.get("jitter_p99_ms", math.inf) < 1.0:
+            notes.append(f"- p99 jitter at 100 Hz is {B.fmt(r100.get('jitter_p99_ms'), 2)} ms: NOT met. The loop is an asyncio "
+                         "sleep to an absolute deadline on a 2-core host shared with other runs (load average in the table); "
+                         "the wake-up lateness is the event loop's and the scheduler's, not the control law's (tick p99 "
+                         f"{B.fmt(r100.get('tick_p99_ms'), 2)} ms).")
+        if not r100.get("e2e_p99_ms", math.inf) < 5.0:
+            notes.append(f"- end-to-end p99 at 100 Hz is {B.fmt(r100.get('e2e_p99_ms'), 2)} ms: NOT met. It is the sample waiting "
+                         "for the next tick (up to one period, 10 ms at 100 Hz: the loop is clocked, not triggered by the "
+                         "sample) plus MAVSDK's receive and send threads; see state age.")
+        if not r100.get("cpu_pct", math.inf) < 10.0:
+            notes.append(f"- CPU at 100 Hz is {B.fmt(r100.get('cpu_pct'), 1)} % of one core: NOT met (idle-connected "
+                         f"{B.fmt(r100.get('idle_cpu_pct'), 1)} %: MAVSDK's threads and the telemetry decoding at the requested "
+                         "rates are most of it).")
+    if soaked and abs(soaked["soak_slope_kb_per_min"]) > 100.0:
+        notes.append(f"- memory is not flat: {B.fmt(soaked['soak_slope_kb_per_min'], 1)} kB/min after the first minute.")
+    lines += notes or ["- all targets met in this run."]
+    lines += ["", "Method: bench/simtap.py timestamps at the vehicle (ODOMETRY handed to the kernel; kernel receive time of "
+              "SET_ATTITUDE_TARGET); bench/daemonprobe.py records which sample each tick used and what it sent, so each "
+              "arriving setpoint is paired with the sample it was computed from. \"e2e to sim step\" adds the wait for the "
+              "sim's 4 ms physics step that reads its socket. Jitter = wake-up time minus the absolute deadline. "
+              "CPU/RSS of the engaged runs are of the probe process (the daemon + a ~1 us per-tick append); the soak is "
+              "plain `offboardd run`."]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rates", default="50,100,250", help="control rates, Hz (comma separated)")
+    ap.add_argument("--seconds", type=float, default=60.0, help="measured window per rate, s")
+    ap.add_argument("--idle-seconds", type=float, default=20.0, help="idle-connected window per rate, s")
+    ap.add_argument("--soak-minutes", type=float, default=0.0, help="RSS soak at 100 Hz, minutes (0 = none)")
+    ap.add_argument("--write-docs", action="store_true", help="replace the runtime section of docs/BENCHMARKS.md")
+    args = ap.parse_args()
+    rates = [float(r) for r in args.rates.split(",") if r.strip()]
+    for r in rates:
+        if not 10.0 <= r <= 250.0:
+            ap.error(f"--rates: {r} outside the daemon's 10..250 Hz")
+    per_rate: dict[float, dict[str, float]] = {}
+    for r in rates:
+        res = run_rate(r, args.seconds, args.idle_seconds, None)
+        per_rate[r] = res
+        print(B.kv_line(f"runtime_{int(r)}hz", res), flush=True)
+    soaked = soak(args.soak_minutes) if args.soak_minutes > 0 else None
+    if soaked:
+        print(B.kv_line("runtime_soak", soaked), flush=True)
+    if args.write_docs:
+        cmd = "/work/venv/bin/python bench/runtime.py " + " ".join(sys.argv[1:])
+        B.write_section("runtime", docs_section(args, per_rate, soaked, cmd.strip()))
+    final: dict[str, Any] = {}
+    for r, res in per_rate.items():
+        for k in ("rate_hz", "jitter_p50_ms", "jitter_p99_ms", "jitter_max_ms", "overruns", "drift_ms", "state_age_p50_ms",
+                  "state_age_p99_ms", "e2e_p50_ms", "e2e_p99_ms", "cpu_pct", "peak_rss_mb", "idle_cpu_pct", "idle_rss_mb"):
+            final[f"r{int(r)}_{k}"] = res.get(k, math.nan)
+    if soaked:
+        final["soak_slope_kb_per_min"] = soaked["soak_slope_kb_per_min"]
+        final["soak_growth_after_1min_mb"] = soaked["soak_growth_after_1min_mb"]
+    final["load"] = B.loadavg().split()[0]
+    print(B.kv_line("runtime", final))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
