@@ -89,6 +89,24 @@ class Physics:
         self._drain_per_s = 1.0 / model.battery_hover_endurance_s
         self._hover_n = model.mass_kg * GRAVITY_M_S2
 
+    def _touch_ground(self, vd: float) -> None:
+        """On (or into) the floor: stop, level with the same heading; a fast arrival is a crash."""
+        b = self.body
+        if not b.on_ground:
+            if vd > self.model.crash_speed_m_s and not b.crashed:
+                b.crashed = True
+                b.crash_reason = f"ground impact at {vd:.2f} m/s"
+            b.on_ground = True
+        b.vn = b.ve = b.vd = 0.0
+        b.pd = 0.0
+        b.p = b.q = b.r = 0.0
+        b.an = b.ae = b.ad = 0.0
+        qw, qx, qy, qz = b.qw, b.qx, b.qy, b.qz
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        b.qw, b.qx, b.qy, b.qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+        b.fx = b.fy = 0.0
+        b.fz = -GRAVITY_M_S2
+
     def step(self, cmd: list[float] | tuple[float, ...]) -> None:
         """Advance one step with motor commands ``cmd`` (4 values, 0..1)."""
         b = self.body
@@ -155,20 +173,7 @@ class Physics:
         # when the net force is up (a braking touchdown), so nothing sinks below d = 0. Beyond SIH, the ground also levels the airframe and stops it
         # rotating (legs on flat ground), so sitting landed is stable.
         if b.pd >= 0.0 and (fd >= 0.0 or b.vd > 0.0):
-            if not b.on_ground:
-                if b.vd > m.crash_speed_m_s and not b.crashed:
-                    b.crashed = True
-                    b.crash_reason = f"ground impact at {b.vd:.2f} m/s"
-                b.on_ground = True
-            b.vn = b.ve = b.vd = 0.0
-            b.pd = 0.0
-            b.p = b.q = b.r = 0.0
-            b.an = b.ae = b.ad = 0.0
-            # Level, keeping the heading.
-            yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-            b.qw, b.qx, b.qy, b.qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
-            b.fx = b.fy = 0.0
-            b.fz = -GRAVITY_M_S2
+            self._touch_ground(b.vd)
         else:
             b.on_ground = False
             an = fn / mass
@@ -220,6 +225,9 @@ class Physics:
             if r22 < 0.0 and not b.crashed:
                 b.crashed = True
                 b.crash_reason = "tilt past 90 deg"
+            if b.pd > 0.0:
+                # Reached the floor within this step: stop there, not below it.
+                self._touch_ground(nvd)
 
         # Battery drains with the thrust drawn (full endurance at hover thrust).
         if thrust > 0.0:
