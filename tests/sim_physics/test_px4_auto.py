@@ -21,7 +21,8 @@ Tolerances:
   vehicle flies the 3 m/s setpoint for 20 s instead of 10 and enters Hold at the same true
   speed (2.93-2.99 over seeds). Then: stopping distance +-0.35 m (PX4's recordings 4.15-4.23 m),
   stopping time +-0.6 s (PX4 3.44-3.64 s; our compact jerk-limited generator, a stand-in for
-  PX4's PositionSmoothing, ends its approach more slowly). Where it rests is not compared
+  PX4's PositionSmoothing, ends its last 0.1 m/s more slowly), north speed within 0.3 m/s of
+  PX4's at every 0.1 s of the first 3.5 s, below 0.1 m/s within 0.4 s of PX4 (3.26 s). Where it rests is not compared
   with PX4's: PX4 placed its stop point from its under-read speed and then wandered with its
   EKF (2.3 m at 15 s, 2.45-2.85 m at 25 s); we check that it comes back to its own stop point.
 """
@@ -219,6 +220,22 @@ def test_hold_brakes_from_3mps_like_px4(brake_run):
     # Like PX4 (4.21 m -> 2.3-2.8 m) it overshoots its stop point and comes back to it.
     assert sim["rest"] < sim["d_stop"] - 0.3, sim
     assert abs(sim["rest"] - brake_run["stop_point"]) < 0.5, (sim, brake_run["stop_point"])
+
+
+def test_hold_braking_velocity_profile_follows_px4s(brake_run):
+    """North speed over the first 3.5 s of braking within 0.3 m/s of PX4's at every 0.1 s (the
+    two profiles differ mostly by PX4's ~0.1 s later start), and the speed falls below 0.1 m/s
+    within 0.4 s of when PX4's did (3.26 s)."""
+    gt = [(float(r["t_rel_s"]), float(r["vn_m_s"]), float(r["ve_m_s"])) for r in P.rows(HB, "gt", "brake_hold") if float(r["t_rel_s"]) >= 0.0]
+    sim = brake_run["rows"]
+    for k in range(36):
+        t = 0.1 * k
+        vp = min(gt, key=lambda r: abs(r[0] - t))[1]
+        vs = min(sim, key=lambda r: abs(r[0] - t))[2]
+        assert abs(vs - vp) <= 0.3, (t, vs, vp)
+    px4_slow = next(r[0] for r in gt if abs(r[1]) < 0.1)
+    sim_slow = next(r[0] for r in sim if abs(r[2]) < 0.1)
+    assert abs(sim_slow - px4_slow) <= 0.4, (sim_slow, px4_slow)
 
 
 def test_hold_braking_is_jerk_limited_not_a_hard_stop(brake_run):
