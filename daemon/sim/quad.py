@@ -74,6 +74,7 @@ class Truth:
     acc_ned: tuple[float, float, float]
     q_ned_frd: tuple[float, float, float, float]
     omega_frd: tuple[float, float, float]
+    accel_frd: tuple[float, float, float]  # specific force an accelerometer reads (m/s^2, FRD)
     thrust: float  # collective thrust setpoint flown, 0..1
     thrust_n: float  # total rotor thrust, N
     motors: tuple[float, ...]  # motor commands 0..1 (before the motor lag)
@@ -399,6 +400,7 @@ class SimQuad:
             acc_ned=(b.an, b.ae, b.ad),
             q_ned_frd=(b.qw, b.qx, b.qy, b.qz),
             omega_frd=(b.p, b.q, b.r),
+            accel_frd=(b.fx, b.fy, b.fz),
             thrust=self.thrust_sp if self.armed else 0.0,
             thrust_n=b.thrust_n,
             motors=tuple(self.motor_cmd),

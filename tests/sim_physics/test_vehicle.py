@@ -338,3 +338,27 @@ def test_bad_input_is_refused_by_name_and_changes_nothing(call, match):
 def test_unknown_model_is_refused_with_the_known_names():
     with pytest.raises(ValueError, match="sihsim_quadx"):
         SimQuad("nope")
+
+
+def test_rate_offboard_tracks_body_rates():
+    q = F.airborne(seed=18)
+    q.fly_attitude(None, q.hover_thrust, (0.0, 0.0, 1.0))  # yaw at 1 rad/s
+    q.run(2.0)
+    assert q.truth.omega_frd[2] == pytest.approx(1.0, abs=0.1)
+    assert abs(q.truth.omega_frd[0]) < 0.1 and abs(q.truth.omega_frd[1]) < 0.1
+
+
+def test_posctl_yaw_stick_turns_at_a_rate():
+    q = F.airborne(seed=19)
+    q.fly_sticks((0.0, 0.0, 0.5, 0.5))
+    q.run(1.5)
+    # MPC_MAN_Y_MAX 150 deg/s on the stick beyond the MPC_HOLD_DZ deadzone: ~67 deg/s.
+    assert 40.0 < math.degrees(q.truth.omega_frd[2]) < 100.0
+
+
+def test_accelerometer_reads_gravity_at_rest_and_in_hover():
+    q = SimQuad("sihsim_quadx", seed=1)
+    q.run(0.1)
+    assert q.truth.accel_frd == pytest.approx((0.0, 0.0, -9.808))
+    h = F.airborne(seed=1)
+    assert h.truth.accel_frd[2] == pytest.approx(-9.808, abs=0.3)
