@@ -77,6 +77,7 @@ def main() -> int:
         tr1 = sim.control.truth()
         w1, c1 = time.monotonic(), _cpu_s(pid)
         status = sim.control.status()
+        slips = status["loop"]["slips"]
         wall = w1 - w0
         rtf = (tr1["t_s"] - tr0["t_s"]) / wall
         cpu = 100.0 * (c1 - c0) / wall
@@ -87,7 +88,7 @@ def main() -> int:
         onboard.close()
         gcs.close()
     print(f"sim_realtime rtf={rtf:.3f} cpu_pct={cpu:.1f} onboard_msgs_per_s={n_on / wall:.0f} "
-          f"gcs_msgs_per_s={n_gcs / wall:.0f}")
+          f"gcs_msgs_per_s={n_gcs / wall:.0f} slips={slips}")
     return 0
 
 

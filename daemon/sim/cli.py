@@ -172,12 +172,12 @@ def main(args: argparse.Namespace) -> int:
     sel = selectors.DefaultSelector()
     n = args.instance
     cport = args.control_port if args.control_port is not None else 14700 + n
+    stats = LoopStats()
     try:
-        server = ControlServer(ControlHandler(ap, request_stop), sel, cport)
+        server = ControlServer(ControlHandler(ap, request_stop, stats), sel, cport)
     except OSError as exc:
         return _fail(f"control channel: cannot listen on 127.0.0.1:{cport}: {exc.strerror}", exitcodes.UNAVAILABLE)
     info.update(control_port=server.port, pid=os.getpid())
-    stats = LoopStats()
 
     def ready() -> None:
         print(json.dumps({"sim_ready": info}), flush=True)

@@ -69,9 +69,10 @@ def _bool(req: dict[str, Any], key: str, default: bool) -> bool:
 
 
 class ControlHandler:
-    def __init__(self, ap: Autopilot, request_stop: Callable[[], None]) -> None:
+    def __init__(self, ap: Autopilot, request_stop: Callable[[], None], stats: Any = None) -> None:
         self.ap = ap
         self.request_stop = request_stop
+        self.stats = stats  # runner.LoopStats: steps, slips (real-time health)
 
     def handle_line(self, line: bytes | str) -> dict[str, Any]:
         try:
@@ -99,8 +100,12 @@ class ControlHandler:
 
     def cmd_status(self, req: dict[str, Any]) -> dict[str, Any]:
         ap = self.ap
+        st = self.stats
+        loop = None if st is None else {"steps": st.steps, "slips": st.slips, "slipped_s": round(st.slipped_s, 3),
+                                        "busy_s": round(st.busy_s, 3)}
         return {
             "t_s": ap.t_s,
+            "loop": loop,
             "links": {name: {"bound": list(lk.bound), "target": list(lk.target), "faults": lk.faults.as_dict(),
                              "sent": dict(lk.stats.sent), "received": dict(lk.stats.received),
                              "dropped_out": lk.stats.dropped_out, "dropped_in": lk.stats.dropped_in,
