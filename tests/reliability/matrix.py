@@ -1,0 +1,725 @@
+"""The fault matrix: each row injects one fault into a flying daemon and judges the outcome.
+
+Every row flies the real daemon (``offboardd run``'s App, or the process itself for the signal
+and reload rows) against the built-in simulated vehicle over real MAVLink, through
+``tests.service.harness`` and ``daemon.sim.testing`` (imported, not copied). A row passes when:
+the sim's ground truth shows no crash, the vehicle reaches the expected mode within the stated
+bound (measured on the SIM clock, so a busy host does not fake a failure), the daemon is still
+running and answering (except after SIGKILL), and the reason is recorded.
+
+Time to safe state: sim time from the injection request to the first ground-truth sample in
+the expected mode, polled every 50 ms wall (resolution about 0.1 s sim).
+
+A fault the sim cannot inject is a row with ``run=None`` and ``needs``: reported as
+"not injected: needs ...", never as passed. A fault injected at the vehicle boundary (the
+daemon's ``Vehicle`` methods replaced by ones that fail like MAVSDK does) says so in ``how``.
+
+Used by ``tests/reliability/test_matrix.py`` (the short rows) and ``bench/fault_matrix.py``
+(all rows, writes docs/RELIABILITY.md).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import signal
+import tempfile
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Any, Awaitable, Callable
+
+from daemon.control.types import Mode
+from daemon.service import supervisor as S
+from daemon.sim.testing import SimHandle, start_sim
+from daemon.vehicle.link import CommandError
+from tests.service.harness import Harness, daemon_process, daemon_with_sim, dist
+
+HOLD = "AUTO_LOITER"
+LAND = "AUTO_LAND"
+POLL_S = 0.05
+
+
+@dataclass
+class Result:
+    passed: bool
+    t_safe_s: float | None = None  # sim s from injection to the expected mode
+    detail: str = ""
+    reasons: tuple[str, ...] = ()  # failsafe reasons / events the daemon recorded
+    injected: bool = True
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    fault: str
+    how: str
+    expected: str
+    bound_s: float | None
+    run: Callable[[], Awaitable[Result]] | None
+    needs: str = ""
+    short: bool = False  # in the test suite's short matrix
+
+
+# ---------------------------------------------------------------------------- helpers
+class RowFailed(AssertionError):
+    pass
+
+
+def check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise RowFailed(msg)
+
+
+@dataclass
+class Track:
+    """Everything seen in ground truth while a row ran."""
+
+    p0: list[float]
+    crashed: bool = False
+    max_dev_m: float = 0.0
+    modes: list[str] = field(default_factory=list)
+    first_t: dict[str, float] = field(default_factory=dict)  # sim time each mode was first seen
+
+    def see(self, tr: dict[str, Any]) -> None:
+        self.crashed = self.crashed or bool(tr["crashed"])
+        self.max_dev_m = max(self.max_dev_m, dist(tr["pos_ned"], self.p0))
+        if not self.modes or self.modes[-1] != tr["mode"]:
+            self.modes.append(tr["mode"])
+        self.first_t.setdefault(tr["mode"], tr["t_s"])
+
+
+async def until_truth(h: Harness | SimHandle, pred: Callable[[dict[str, Any]], bool], sim_timeout_s: float,
+                      track: Track | None = None) -> dict[str, Any] | None:
+    """Poll ground truth until pred; None after sim_timeout_s of sim time (or 3x + 20 s wall)."""
+    ctl = h.sim.control if isinstance(h, Harness) else h.control
+    tr = await asyncio.to_thread(ctl.truth)
+    t_end = tr["t_s"] + sim_timeout_s
+    wall_end = time.monotonic() + 3 * sim_timeout_s + 20.0
+    while True:
+        if track is not None:
+            track.see(tr)
+        if pred(tr):
+            return tr
+        if tr["t_s"] > t_end or time.monotonic() > wall_end:
+            return None
+        await asyncio.sleep(POLL_S)
+        tr = await asyncio.to_thread(ctl.truth)
+
+
+async def watch_for(h: Harness | SimHandle, seconds: float, track: Track) -> dict[str, Any]:
+    """Observe ground truth for ``seconds`` of sim time."""
+    ctl = h.sim.control if isinstance(h, Harness) else h.control
+    t0 = (await asyncio.to_thread(ctl.truth))["t_s"]
+    tr = await until_truth(h, lambda t: t["t_s"] >= t0 + seconds, seconds + 2.0, track)
+    check(tr is not None, f"sim clock did not advance {seconds} s")
+    return tr  # type: ignore[return-value]
+
+
+async def reach_mode(h: Harness | SimHandle, modes: tuple[str, ...], t0: float, bound_s: float, track: Track,
+                     wait_s: float | None = None) -> float:
+    """Wait for the vehicle to be in one of ``modes``; the sim time since t0. Waits up to
+    ``wait_s`` (default 3x bound) so that a slow outcome is measured, then judged against bound."""
+    seen = [track.first_t[m] for m in modes if m in track.first_t and track.first_t[m] >= t0]
+    if not seen:
+        tr = await until_truth(h, lambda t: t["mode"] in modes, wait_s if wait_s is not None else max(3 * bound_s, bound_s + 3.0), track)
+        check(tr is not None, f"never reached {'/'.join(modes)} (modes seen {track.modes}; ground truth moved up to {track.max_dev_m:.2f} m)")
+        seen = [tr["t_s"]]  # type: ignore[index]
+    dt = min(seen) - t0
+    check(dt <= bound_s, f"reached {'/'.join(modes)} after {dt:.2f} s > bound {bound_s} s (modes seen {track.modes})")
+    return dt
+
+
+async def now_sim(h: Harness | SimHandle) -> dict[str, Any]:
+    ctl = h.sim.control if isinstance(h, Harness) else h.control
+    return await asyncio.to_thread(ctl.truth)
+
+
+async def daemon_alive(h: Harness) -> None:
+    """The daemon's loop still ticks and its socket still answers."""
+    n0 = h.app.clock.ticks
+    rep = await h.ctl("status")
+    check(bool(rep.get("ok")), f"status refused: {rep}")
+    await asyncio.sleep(0.3)
+    check(h.app.clock.ticks > n0, "control loop no longer ticks")
+
+
+def failsafe_reason(h: Harness) -> str | None:
+    fs = h.app.sv.last_failsafe
+    return fs.reason if fs is not None else None
+
+
+async def hover(h: Harness, alt_m: float = 2.0) -> dict[str, Any]:
+    """Take off and hold in OFFBOARD where the vehicle is; return the truth once settled."""
+    await h.takeoff(alt_m)
+    await h.ok("hold")
+    await h.until_state(lambda a: a.sv.state == S.State.ENGAGED and a.sv.mode == Mode.OFFBOARD, 5.0)
+    await h.wait_truth(lambda t: math.hypot(*t["vel_ned"]) < 0.15, 10.0)
+    tr = await h.sleep_sim(0.5)
+    check(tr["mode"] == "OFFBOARD" and not tr["crashed"], f"not hovering in OFFBOARD: {tr['mode']}")
+    return tr
+
+
+async def braked(h: Harness | SimHandle, track: Track | None = None) -> dict[str, Any]:
+    tr = await until_truth(h, lambda t: math.hypot(*t["vel_ned"]) < 0.2, 15.0, track)
+    check(tr is not None, "vehicle never came to rest")
+    return tr  # type: ignore[return-value]
+
+
+async def reengage(h: Harness) -> None:
+    """The daemon can fly again after the fault is gone."""
+    await h.until_state(lambda a: a.last_snap is not None and a.last_snap.connected and a.last_snap.odom_age_s < 0.2 and a.last_snap.link_age_s < 1.5, 15.0)
+    rep = await h.ctl("engage", mode="OFFBOARD")
+    check(bool(rep.get("ok")), f"re-engage refused: {rep.get('error')}")
+    await h.until_state(lambda a: a.sv.state == S.State.ENGAGED, 10.0)
+    tr = await h.sleep_sim(1.0)
+    check(tr["mode"] == "OFFBOARD", f"re-engaged but vehicle in {tr['mode']}")
+
+
+def inproc(config: str = "", params: dict[str, float] | None = None, fly: bool = True):
+    """Decorator: run the row body with a fresh daemon + sim, hovering first when ``fly``."""
+
+    def deco(body: Callable[[Harness, Track], Awaitable[Result]]) -> Callable[[], Awaitable[Result]]:
+        async def run() -> Result:
+            async with daemon_with_sim(config, params=params) as h:
+                tr = await hover(h) if fly else await now_sim(h)
+                track = Track(p0=list(tr["pos_ned"]))
+                res = await body(h, track)
+                check(not track.crashed, f"ground truth crashed (modes seen {track.modes})")
+                return res
+
+        run.__name__ = body.__name__
+        return run
+
+    return deco
+
+
+# ---------------------------------------------------------------------------- rows: link
+def _link_loss(seconds: float):
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        t0 = (await now_sim(h))["t_s"]
+        await h.inject("link_drop", on=True)
+        # the link is down: watch it from the sim side (ground truth still reads)
+        tr = await until_truth(h, lambda t: t["t_s"] >= t0 + seconds, seconds + 2.0, track)
+        await h.inject("link_drop", on=False)
+        dt = await reach_mode(h, (HOLD,), t0, 2.0, track)
+        # after the link returns the daemon must not take the vehicle back by itself
+        await watch_for(h, 4.0, track)
+        check(track.modes[-1] == HOLD, f"left Hold after the link returned: {track.modes}")
+        check(not h.app.sv.commanding, f"daemon commanding again by itself ({h.app.sv.state})")
+        await daemon_alive(h)
+        reason = failsafe_reason(h)
+        check(reason is not None, "no failsafe recorded")
+        after = h.app.sv.state.value
+        await braked(h, track)
+        await reengage(h)
+        return Result(True, dt, f"after the link returned: daemon {after}, vehicle kept in Hold; re-engaged; max dev {track.max_dev_m:.2f} m", (reason,))  # type: ignore[arg-type]
+
+    return body
+
+
+async def row_heartbeat_stop() -> Result:
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        t0 = (await now_sim(h))["t_s"]
+        await h.inject("heartbeat_stop", on=True)
+        bound = h.app.cfg.failsafe.link_lost_s + 1.0
+        dt = await reach_mode(h, (HOLD, LAND), t0, bound, track)
+        await h.inject("heartbeat_stop", on=False)
+        await watch_for(h, 2.0, track)
+        reason = failsafe_reason(h)
+        check(reason == "link_lost", f"reason {reason}")
+        await daemon_alive(h)
+        return Result(True, dt, f"modes {track.modes}; link_lost_s={h.app.cfg.failsafe.link_lost_s}", (reason,))
+
+    return await body()
+
+
+def _simple_fault(fault: str, kw: dict[str, Any], off: dict[str, Any] | None, modes: tuple[str, ...], bound_s: float,
+                  reasons: tuple[str, ...], config: str = "", params: dict[str, float] | None = None, max_dev_m: float | None = None,
+                  reengage_after: bool = True):
+    @inproc(config, params)
+    async def body(h: Harness, track: Track) -> Result:
+        t0 = (await now_sim(h))["t_s"]
+        await h.inject(fault, **kw)
+        dt = await reach_mode(h, modes, t0, bound_s, track)
+        await h.until_state(lambda a: a.sv.last_failsafe is not None and not a.sv.commanding, 5.0)
+        reason = failsafe_reason(h)
+        check(reason in reasons, f"failsafe reason {reason}, expected {reasons}")
+        if off is not None:
+            await h.inject(fault, **off)
+        await braked(h, track)
+        if max_dev_m is not None:
+            check(track.max_dev_m <= max_dev_m, f"ground truth moved {track.max_dev_m:.2f} m > {max_dev_m} m")
+        await daemon_alive(h)
+        if reengage_after:
+            await reengage(h)
+        return Result(True, dt, f"max dev {track.max_dev_m:.2f} m; modes {track.modes}", (reason,))  # type: ignore[arg-type]
+
+    return body
+
+
+async def row_estimate_small_reset() -> Result:
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        await h.inject("estimate_jump", dn=0.5, de=-0.3, dd=0.0, count_reset=True)
+        await watch_for(h, 5.0, track)
+        check(h.app.sv.state == S.State.ENGAGED, f"daemon left engaged: {h.app.sv.state} {failsafe_reason(h)}")
+        check(track.modes == ["OFFBOARD"], f"modes {track.modes}")
+        check(track.max_dev_m < 0.3, f"ground truth bumped {track.max_dev_m:.2f} m by a counted 0.58 m reset")
+        await daemon_alive(h)
+        return Result(True, None, f"absorbed: max ground-truth dev {track.max_dev_m:.2f} m", ())
+
+    return await body()
+
+
+async def row_estimate_jump_no_counter() -> Result:
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        t0 = (await now_sim(h))["t_s"]
+        await h.inject("estimate_jump", dn=4.0, de=0.0, dd=0.0, count_reset=False)
+        tr = await until_truth(h, lambda t: t["mode"] == HOLD, 6.0, track)
+        await braked(h, track)
+        dt = tr["t_s"] - t0 if tr else None
+        reason = failsafe_reason(h)
+        check(tr is not None, f"a 4 m estimate jump without a reset counter was flown: no failsafe, ground truth moved {track.max_dev_m:.2f} m (modes {track.modes})")
+        check(dt <= 1.0, f"Hold only after {dt:.2f} s ({reason}); ground truth moved {track.max_dev_m:.2f} m")  # type: ignore[operator]
+        check(track.max_dev_m < 1.0, f"ground truth moved {track.max_dev_m:.2f} m")
+        await daemon_alive(h)
+        return Result(True, dt, f"max dev {track.max_dev_m:.2f} m", (reason,))  # type: ignore[arg-type]
+
+    return await body()
+
+
+async def row_estimate_invalid() -> Result:
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        t0 = (await now_sim(h))["t_s"]
+        await h.inject("estimate_invalid", on=True)
+        dt = await reach_mode(h, tuple(m for m in ("AUTO_LAND", "AUTO_LOITER", "POSCTL", "AUTO_RTL", "ALTCTL", "MANUAL")), t0, 1.5, track)
+        await h.until_state(lambda a: a.sv.last_failsafe is not None and not a.sv.commanding, 5.0)
+        fs = h.app.sv.last_failsafe
+        tr = await until_truth(h, lambda t: t["on_ground"], 45.0, track)
+        check(tr is not None, f"not on the ground 45 s after the estimate went invalid (modes {track.modes})")
+        check(fs.action == "land", f"failsafe {fs.reason} with action {fs.action}, not land")  # type: ignore[union-attr]
+        await daemon_alive(h)
+        return Result(True, dt, f"{fs.reason} -> {fs.action}; PX4 modes {track.modes}; landed, drift {track.max_dev_m:.2f} m", (fs.reason,))  # type: ignore[union-attr]
+
+    return await body()
+
+
+def _keeps_flying(fault: str, kw: dict[str, Any], seconds: float, max_dev_m: float):
+    """Degraded link: either keeps flying within max_dev_m, or fails safe to Hold; never a crash."""
+
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        t0 = (await now_sim(h))["t_s"]
+        await h.inject(fault, **kw)
+        await watch_for(h, seconds, track)
+        await h.inject("clear")
+        await watch_for(h, 1.0, track)
+        reason = failsafe_reason(h)
+        if h.app.sv.state == S.State.ENGAGED:
+            check(track.modes == ["OFFBOARD"], f"modes {track.modes}")
+            check(track.max_dev_m <= max_dev_m, f"kept flying but moved {track.max_dev_m:.2f} m > {max_dev_m} m")
+            out = f"kept flying OFFBOARD for {seconds:.0f} s, max dev {track.max_dev_m:.2f} m"
+            t_safe = None
+        else:
+            check(HOLD in track.modes or LAND in track.modes, f"left engaged without Hold/Land: {track.modes}")
+            check(reason is not None, "left engaged without a failsafe reason")
+            out = f"failed safe ({reason}) -> {track.modes}; max dev {track.max_dev_m:.2f} m"
+            t_safe = min(track.first_t[m] for m in (HOLD, LAND) if m in track.first_t) - t0
+        await daemon_alive(h)
+        return Result(True, t_safe, out, (reason,) if reason else ())
+
+    return body
+
+
+async def row_mode_switch() -> Result:
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        t0 = (await now_sim(h))["t_s"]
+        await asyncio.to_thread(h.sim.control.mode_switch, "POSCTL")
+        dt = await reach_mode(h, ("POSCTL",), t0, 1.5, track)
+        await h.until_state(lambda a: a.sv.state == S.State.RELEASED, 3.0)
+        await watch_for(h, 3.0, track)
+        check(track.modes[-1] == "POSCTL", f"the daemon fought the pilot: modes {track.modes}")
+        check("pilot" in (h.app.sv.released_by or ""), f"released_by {h.app.sv.released_by}")
+        check(track.max_dev_m < 0.5, f"moved {track.max_dev_m:.2f} m in the hand-over")
+        await daemon_alive(h)
+        return Result(True, dt, f"released by {h.app.sv.released_by}; not fought for 3 s", ("vehicle_taken_over",))
+
+    return await body()
+
+
+async def row_rc_override() -> Result:
+    # COM_RC_OVERRIDE bit 1: stick movement overrides OFFBOARD (PX4 -> POSCTL)
+    @inproc(params={"COM_RC_OVERRIDE": 3})
+    async def body(h: Harness, track: Track) -> Result:
+        await asyncio.to_thread(h.sim.control.rc_connect, True)
+        await h.sleep_sim(0.5)
+        t0 = (await now_sim(h))["t_s"]
+        await asyncio.to_thread(h.sim.control.sticks, 0.6, 0.0, 0.0, 0.5)
+        dt = await reach_mode(h, ("POSCTL",), t0, 1.5, track)
+        await asyncio.to_thread(h.sim.control.sticks, 0.0, 0.0, 0.0, 0.5)
+        await h.until_state(lambda a: a.sv.state == S.State.RELEASED, 3.0)
+        await watch_for(h, 3.0, track)
+        check(track.modes[-1] == "POSCTL", f"the daemon fought the pilot: modes {track.modes}")
+        await daemon_alive(h)
+        return Result(True, dt, f"released by {h.app.sv.released_by}", ("vehicle_taken_over",))
+
+    return await body()
+
+
+async def row_arming_refused() -> Result:
+    # The vehicle is on the mode switch's POSCTL with the transmitter then switched off: PX4
+    # refuses to arm ("POSCTL requires RC"); the daemon's own pre-checks pass.
+    @inproc(fly=False)
+    async def body(h: Harness, track: Track) -> Result:
+        ctl = h.sim.control
+        await asyncio.to_thread(ctl.mode_switch, "POSCTL")
+        await h.wait_truth(lambda t: t["mode"] == "POSCTL", 3.0)
+        await asyncio.to_thread(ctl.rc_connect, False)
+        await h.sleep_sim(1.0)
+        ev0 = (await asyncio.to_thread(ctl.events))[1]
+        rep = await h.ctl("takeoff", alt_m=2.0)
+        await h.until_state(lambda a: a.sv.state != S.State.ENGAGING, 10.0)
+        st = (await h.ctl("status"))["state"]
+        evs, _ = await asyncio.to_thread(ctl.events, ev0)
+        await watch_for(h, 2.0, track)
+        tr = await now_sim(h)
+        check(any(e["event"] == "arm_rejected" for e in evs), f"the sim did not refuse arming: {evs}")
+        check(not tr["armed"] and tr["on_ground"], f"vehicle armed={tr['armed']} on_ground={tr['on_ground']}")
+        check(st["state"] == "standby", f"daemon state {st['state']} after a refused arm")
+        await daemon_alive(h)
+        return Result(True, None, f"takeoff reply ok={rep.get('ok')}, then standby; vehicle stays disarmed", ("engage_failed: arm refused",))
+
+    return await body()
+
+
+async def row_offboard_refused() -> Result:
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        await h.ok("release")
+        await h.wait_truth(lambda t: t["mode"] == HOLD, 5.0)
+        await h.until_state(lambda a: a.sv.state == S.State.RELEASED and a.sv.fallback_kind is None, 6.0)
+        tr0 = await braked(h, track)
+        track.p0 = list(tr0["pos_ned"])
+        track.max_dev_m = 0.0
+
+        async def refused() -> None:
+            raise CommandError("offboard.start", "COMMAND_DENIED")
+
+        h.app.vehicle.start_offboard = refused  # type: ignore[method-assign]
+        rep = await h.ctl("engage", mode="OFFBOARD")
+        check(bool(rep.get("ok")), f"engage refused up front: {rep}")
+        await h.until_state(lambda a: a.sv.state != S.State.ENGAGING, 10.0)
+        await watch_for(h, 4.0, track)
+        check(h.app.sv.state == S.State.STANDBY, f"daemon state {h.app.sv.state}")
+        check(set(track.modes) == {HOLD}, f"vehicle left Hold: {track.modes}")
+        check(track.max_dev_m < 0.5, f"vehicle moved {track.max_dev_m:.2f} m")
+        check(not h.app.vehicle.streaming, "setpoint stream still running after the refusal")
+        await daemon_alive(h)
+        return Result(True, None, f"standby, vehicle kept in Hold (dev {track.max_dev_m:.2f} m)", ("engage_failed: COMMAND_DENIED",))
+
+    return await body()
+
+
+async def row_hold_refused() -> Result:
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        async def denied(*a: Any, **k: Any) -> None:
+            raise CommandError("mode", "COMMAND_DENIED")
+
+        h.app.vehicle.stop_offboard = denied  # type: ignore[method-assign]
+        h.app.vehicle.hold = denied  # type: ignore[method-assign]
+        t0 = (await now_sim(h))["t_s"]
+        await h.inject("position_stop", on=True)
+        dt = await reach_mode(h, (LAND,), t0, 2.0, track)
+        await h.inject("position_stop", on=False)
+        tr = await until_truth(h, lambda t: t["on_ground"], 30.0, track)
+        check(tr is not None, "never landed")
+        await h.until_state(lambda a: a.sv.last_failsafe is not None and a.sv.last_failsafe.action == "land", 5.0)
+        await daemon_alive(h)
+        return Result(True, dt, f"{failsafe_reason(h)} -> Hold denied -> Land, landed", (failsafe_reason(h) or "", "hold_refused"))
+
+    return await body()
+
+
+async def row_px4_reboot() -> Result:
+    async with daemon_with_sim() as h:
+        await hover(h)
+        old = h.sim
+        port = old.mavlink_port
+        await asyncio.to_thread(old.close)  # the autopilot dies: nothing more on the link
+        t_kill = time.monotonic()
+        end = time.monotonic() + 15.0
+        while h.app.sv.commanding and time.monotonic() < end:
+            await asyncio.sleep(0.05)
+        t_left = time.monotonic() - t_kill
+        check(not h.app.sv.commanding, "still commanding 15 s after the autopilot died")
+        reason = failsafe_reason(h)
+        new = await asyncio.to_thread(start_sim, extra_args=("--mavlink-port", str(port)))
+        try:
+            h.sim = new
+            end = time.monotonic() + 30.0
+            while time.monotonic() < end:
+                s = h.app.last_snap
+                if h.app.sv.state == S.State.STANDBY and s is not None and s.connected and s.odom_age_s < 0.5 and s.link_age_s < 1.5:
+                    break
+                await asyncio.sleep(0.1)
+            check(h.app.sv.state == S.State.STANDBY, f"daemon did not re-attach: {h.app.sv.state}")
+            tr0 = await now_sim(h)
+            track = Track(p0=list(tr0["pos_ned"]))
+            await watch_for(h, 3.0, track)
+            check(not h.app.sv.commanding and track.modes[-1] != "OFFBOARD", f"the daemon touched the rebooted vehicle: {track.modes}")
+            tr = await now_sim(h)
+            check(not tr["armed"] and tr["on_ground"] and not tr["crashed"], "rebooted vehicle disturbed")
+            await daemon_alive(h)
+            # and it can fly the rebooted vehicle
+            await h.takeoff(2.0)
+            return Result(True, None, f"left commanding {t_left:.1f} s wall after the autopilot died ({reason}); re-attached to the rebooted vehicle in standby; takeoff works", (reason or "",))
+        finally:
+            await asyncio.to_thread(new.close)
+
+
+async def row_battery() -> Result:
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        t0 = (await now_sim(h))["t_s"]
+        await h.inject("battery_kill")
+        dt = await reach_mode(h, (LAND,), t0, 8.0, track)
+        tr = await until_truth(h, lambda t: t["on_ground"], 40.0, track)
+        check(tr is not None, "never landed")
+        reason = failsafe_reason(h)
+        await daemon_alive(h)
+        return Result(True, dt, f"landed; daemon reason {reason} (PX4's own battery failsafe may act first)", (reason,) if reason else ())
+
+    return await body()
+
+
+async def row_motor_failure() -> Result:
+    async with daemon_with_sim() as h:
+        tr = await hover(h)
+        track = Track(p0=list(tr["pos_ned"]))
+        t0 = tr["t_s"]
+        await h.inject("motor_fail", motor=0)
+        await until_truth(h, lambda t: t["on_ground"] or t["crashed"], 10.0, track)
+        await h.until_state(lambda a: not a.sv.commanding, 5.0)
+        reason = failsafe_reason(h) or h.app.sv.released_by
+        await daemon_alive(h)
+        fs = h.app.sv.last_failsafe
+        t_fs = (fs.t_s - h.app.sv.since_s) if fs else None
+        return Result(True, None, f"quad on 3 motors cannot fly: ground truth crashed={track.crashed} (physics, not judged); "
+                      f"daemon stopped commanding ({h.app.sv.state.value}, {reason}), still running", (str(reason),))
+
+
+async def row_gust() -> Result:
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        await h.inject("wind", n=0.0, e=8.0, d=0.0, gust=4.0)
+        await watch_for(h, 8.0, track)
+        await h.inject("wind", n=0.0, e=0.0, d=0.0, gust=0.0)
+        await braked(h, track)
+        reason = failsafe_reason(h)
+        check(h.app.sv.state == S.State.ENGAGED or HOLD in track.modes, f"neither flying nor Hold: {track.modes}")
+        await daemon_alive(h)
+        what = "kept flying" if h.app.sv.state == S.State.ENGAGED else f"failsafe {reason} -> Hold"
+        return Result(True, None, f"8 m/s + 4 m/s gusts: {what}; max dev {track.max_dev_m:.2f} m", (reason,) if reason else ())
+
+    return await body()
+
+
+async def row_loop_stall() -> Result:
+    @inproc()
+    async def body(h: Harness, track: Track) -> Result:
+        t0 = (await now_sim(h))["t_s"]
+
+        async def stall() -> None:
+            time.sleep(0.6)  # blocks the event loop (what a bug or a blocking call would do)
+
+        await asyncio.create_task(stall())
+        dt = await reach_mode(h, (HOLD,), t0, 1.5, track)
+        await watch_for(h, 3.0, track)
+        check(track.modes[-1] == HOLD, f"re-taken after the stall: {track.modes}")
+        reason = failsafe_reason(h)
+        check(reason == "loop_stalled", f"reason {reason}")
+        await daemon_alive(h)
+        await reengage(h)
+        return Result(True, dt, f"watchdog trips {h.app.watchdog.trips}; no re-take; re-engaged", (reason,))
+
+    return await body()
+
+
+# ---------------------------------------------------------------------------- rows: process
+def _proc_fly(sim: SimHandle, d: Any) -> dict[str, Any]:
+    d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN")
+    g = sim.control.truth()["pos_ned"]
+    rep = d.ctl("takeoff", alt_m=2.0)
+    check(bool(rep.get("ok")), f"takeoff: {rep}")
+    d.wait_ready(lambda s: s["state"] == "engaged")
+    sim.control.wait_for(lambda t: t["pos_ned"][2] < g[2] - 1.7 and abs(t["vel_ned"][2]) < 0.2, 20.0)
+    rep = d.ctl("hold")
+    check(bool(rep.get("ok")), f"hold: {rep}")
+    return sim.control.wait_for(lambda t: math.hypot(*t["vel_ned"]) < 0.15, 10.0)
+
+
+def _events(d: Any, name: str) -> list[dict[str, Any]]:
+    return [e for e in d.log_events() if e.get("event") == name]
+
+
+async def row_sigkill() -> Result:
+    def go() -> Result:
+        tmp = tempfile.mkdtemp(prefix="offboardd-matrix-")
+        with start_sim() as sim:
+            with daemon_process(sim, tmp=tmp) as d:
+                tr = _proc_fly(sim, d)
+                track = Track(p0=list(tr["pos_ned"]))
+                t0 = sim.control.truth()["t_s"]
+                os.killpg(d.proc.pid, signal.SIGKILL)
+                d.proc.wait(5.0)
+                bound = sim.control.get_param("COM_OF_LOSS_T") + 0.5
+                dt = asyncio.run(reach_mode(sim, (HOLD,), t0, bound, track))
+                tr = sim.control.wait_for(lambda t: math.hypot(*t["vel_ned"]) < 0.2, 10.0)
+            # a restarted daemon (same socket, same port) re-attaches without disturbing
+            track2 = Track(p0=list(tr["pos_ned"]))
+            with daemon_process(sim, tmp=tmp) as d2:
+                st = d2.wait_ready(lambda s: s["connected"] and s["flight_mode"] != "UNKNOWN" and s["position_ned"] is not None)
+                asyncio.run(watch_for(sim, 4.0, track2))
+                st = d2.ctl("status")["state"]
+                check(st["state"] in ("standby", "released", "failsafe") and not st["state"] == "engaged", f"restarted daemon state {st['state']}")
+                check(set(track2.modes) == {HOLD}, f"restart disturbed the vehicle: modes {track2.modes}")
+                check(track2.max_dev_m < 0.3, f"restart moved the vehicle {track2.max_dev_m:.2f} m")
+                check(d2.proc.poll() is None, "restarted daemon exited")
+                check(not track.crashed and not track2.crashed, "crash")
+                return Result(True, dt, f"PX4 offboard loss (COM_OBL_RC_ACT={sim.control.get_param('COM_OBL_RC_ACT')}) -> Hold; restarted daemon: {st['state']}, vehicle moved {track2.max_dev_m:.2f} m", ("px4 offboard_lost",))
+
+    return await asyncio.to_thread(go)
+
+
+async def row_sigterm() -> Result:
+    def go() -> Result:
+        tmp = tempfile.mkdtemp(prefix="offboardd-matrix-")
+        with start_sim() as sim, daemon_process(sim, tmp=tmp) as d:
+            tr = _proc_fly(sim, d)
+            track = Track(p0=list(tr["pos_ned"]))
+            t0 = sim.control.truth()["t_s"]
+            w0 = time.monotonic()
+            os.kill(d.proc.pid, signal.SIGTERM)
+            rc = d.proc.wait(timeout=15.0)
+            took = time.monotonic() - w0
+            dt = asyncio.run(reach_mode(sim, (HOLD,), t0, 2.0, track))
+            asyncio.run(watch_for(sim, 3.0, track))
+            check(rc == 0, f"exit code {rc}")
+            check(took <= 2.0 + 1.0, f"exit took {took:.2f} s wall")
+            check(track.modes[-1] == HOLD and not track.crashed, f"modes {track.modes}")
+            check(bool(_events(d, "shutdown_hold")), "no shutdown_hold event")
+            return Result(True, dt, f"exit 0 after {took:.2f} s wall; Hold kept", ("shutdown_hold",))
+
+    return await asyncio.to_thread(go)
+
+
+async def row_reload_broken() -> Result:
+    def go() -> Result:
+        tmp = tempfile.mkdtemp(prefix="offboardd-matrix-")
+        with start_sim() as sim, daemon_process(sim, tmp=tmp) as d:
+            tr = _proc_fly(sim, d)
+            track = Track(p0=list(tr["pos_ned"]))
+            with open(d.config_path, "a") as f:
+                f.write("failsafe:\n  position_stale_s: [broken\n")
+            os.kill(d.proc.pid, signal.SIGHUP)
+            asyncio.run(watch_for(sim, 3.0, track))
+            ev = _events(d, "reload_rejected")
+            st = d.ctl("status")["state"]
+            check(bool(ev), "no reload_rejected event")
+            check(st["state"] == "engaged" and set(track.modes) == {"OFFBOARD"}, f"state {st['state']} modes {track.modes}")
+            check(track.max_dev_m < 0.3, f"moved {track.max_dev_m:.2f} m")
+            check(d.proc.poll() is None, "daemon exited")
+            return Result(True, None, f"rejected ({ev[-1].get('error', '')[:80]}); kept flying, dev {track.max_dev_m:.2f} m", ("reload_rejected",))
+
+    return await asyncio.to_thread(go)
+
+
+# ---------------------------------------------------------------------------- the table
+ROWS: tuple[Row, ...] = (
+    Row("link_loss_short", "link loss 0.5 s", "sim link_drop on the onboard link for 0.5 s sim",
+        "daemon position_stale -> Hold (PX4's 1 s offboard loss not reached); no re-take after; re-engage works", 2.0, _link_loss(0.5)),
+    Row("link_loss_long", "link loss 5 s", "sim link_drop for 5 s sim",
+        "Hold (PX4's offboard loss, COM_OBL_RC_ACT=5); after the link returns the daemon does not re-take; re-engage works", 2.0, _link_loss(5.0), short=True),
+    Row("heartbeat_stop", "heartbeats stop, telemetry flows", "sim heartbeat_stop",
+        "link_lost -> Hold within link_lost_s + 1 s", 4.0, row_heartbeat_stop),
+    Row("position_stop", "position stream stops", "sim position_stop (LOCAL_POSITION_NED/ODOMETRY not sent)",
+        "position_stale -> Hold", 1.5, _simple_fault("position_stop", {"on": True}, {"on": False}, (HOLD,), 1.5, ("position_stale",))),
+    Row("position_frozen", "position frozen (same message repeated)", "sim position_freeze (messages repeat their last content, timestamp included)",
+        "stale estimate (timestamp not advancing) -> Hold; ground truth moves < 1 m", 1.5,
+        _simple_fault("position_freeze", {"on": True}, {"on": False}, (HOLD,), 1.5, ("position_stale", "estimate_invalid", "attitude_stale"), max_dev_m=1.0), short=True),
+    Row("estimate_jump_reset", "estimate jump 4 m with reset counter", "sim estimate_jump dn=4 count_reset=true",
+        "reset_jump -> Hold; ground truth moves < 1 m", 1.0,
+        _simple_fault("estimate_jump", {"dn": 4.0, "de": 0.0, "dd": 0.0, "count_reset": True}, None, (HOLD,), 1.0, ("reset_jump",), max_dev_m=1.0)),
+    Row("estimate_small_reset", "estimate jump 0.58 m with reset counter", "sim estimate_jump dn=0.5 de=-0.3 count_reset=true",
+        "absorbed without a bump: stays OFFBOARD, ground truth moves < 0.3 m", None, row_estimate_small_reset),
+    Row("estimate_jump_no_reset", "estimate jump 4 m without reset counter", "sim estimate_jump dn=4 count_reset=false",
+        "implausible jump (position vs velocity) -> Hold within 1 s; ground truth moves < 1 m", 1.0, row_estimate_jump_no_counter),
+    Row("estimate_invalid", "estimate invalid", "sim estimate_invalid (estimator declares position invalid; PX4 then stops LOCAL_POSITION_NED)",
+        "failsafe with action Land; the vehicle leaves OFFBOARD and comes down (Land, or PX4's own failsafe without a position) and lands without a crash", 1.5,
+        row_estimate_invalid, short=True),
+    Row("telemetry_delay_200ms", "telemetry delayed 200 ms", "sim link_delay delay_s=0.2 for 10 s",
+        "keeps flying OFFBOARD within 0.5 m (or fails safe to Hold); no crash", None, _keeps_flying("link_delay", {"delay_s": 0.2}, 10.0, 0.5)),
+    Row("packet_loss_20", "packet loss 20 %", "sim packet_loss pct=20 each way for 10 s",
+        "keeps flying within 0.5 m (or fails safe to Hold); no crash", None, _keeps_flying("packet_loss", {"pct": 20.0}, 10.0, 0.5)),
+    Row("packet_loss_50", "packet loss 50 %", "sim packet_loss pct=50 each way for 10 s",
+        "keeps flying within 1 m or fails safe to Hold; no crash", None, _keeps_flying("packet_loss", {"pct": 50.0}, 10.0, 1.0)),
+    Row("pilot_mode_switch", "PX4 leaves OFFBOARD: mode switch", "sim mode_switch POSCTL (pilot's switch)",
+        "released, pilot not fought for 3 s", 1.5, row_mode_switch),
+    Row("pilot_rc_override", "PX4 leaves OFFBOARD: RC override", "COM_RC_OVERRIDE=3, sim sticks roll 0.6",
+        "PX4 -> POSCTL; released, not fought", 1.5, row_rc_override),
+    Row("arming_refused", "arming refused", "vehicle in POSCTL with the RC off: PX4 refuses arming (sim arm_rejected)",
+        "engage fails cleanly: standby, vehicle disarmed on the ground", None, row_arming_refused),
+    Row("offboard_refused", "offboard start refused", "vehicle boundary: Vehicle.start_offboard raises COMMAND_DENIED (the sim cannot refuse OFFBOARD while setpoints stream)",
+        "standby, stream stopped, vehicle stays in Hold", None, row_offboard_refused),
+    Row("hold_refused", "Hold refused", "vehicle boundary: Vehicle.stop_offboard/hold raise COMMAND_DENIED (the sim cannot refuse Hold with a valid position), then sim position_stop",
+        "Land (hold_refused)", 2.0, row_hold_refused),
+    Row("px4_reboot", "PX4 reboots mid-flight", "sim process killed, a new one started on the same MAVLink port (on the ground, disarmed)",
+        "daemon stops commanding, re-attaches to the rebooted vehicle in standby without touching it, can fly again", None, row_px4_reboot),
+    Row("battery_critical", "battery critical", "sim battery_kill",
+        "Land (daemon battery_low or PX4's battery failsafe), landed without crash", 8.0, row_battery),
+    Row("motor_failure", "motor failure", "sim motor_fail motor=0",
+        "daemon stops commanding (failsafe/released), keeps running; a quad on 3 motors crashes (physics)", None, row_motor_failure),
+    Row("strong_gust", "strong gust", "sim wind e=8 m/s gust=4 m/s for 8 s",
+        "no crash; keeps flying or tracking_error -> Hold", None, row_gust),
+    Row("loop_stall", "event loop stalled 0.6 s", "time.sleep(0.6) inside the daemon's event loop",
+        "watchdog: loop_stalled -> Hold, no silent re-take", 1.5, row_loop_stall, short=True),
+    Row("sigkill", "daemon SIGKILLed mid-flight", "SIGKILL to `offboardd run`, then a second `offboardd run` on the same socket/port",
+        "PX4's offboard loss -> Hold within COM_OF_LOSS_T + 0.5 s; restarted daemon re-attaches, vehicle not disturbed", 1.5, row_sigkill, short=True),
+    Row("sigterm", "SIGTERM mid-flight", "SIGTERM to `offboardd run`",
+        "Hold, then exit 0 within 2 s", 2.0, row_sigterm),
+    Row("reload_broken", "config reload with a broken file", "config file made invalid YAML, SIGHUP",
+        "reload_rejected, old config keeps flying (dev < 0.3 m)", None, row_reload_broken),
+    Row("disk_full_flight_log", "disk full for the flight log", "-", "flight log write fails, flight unaffected", None, None,
+        needs="the daemon to record flight logs (daemon/service never uses daemon.flightlog; log.flight_log_dir is parsed but unused), then a tmpfs/ENOSPC injection"),
+)
+
+
+async def run_row(row: Row) -> Result:
+    if row.run is None:
+        return Result(False, None, f"not injected: needs {row.needs}", (), injected=False)
+    try:
+        return await row.run()
+    except RowFailed as e:
+        return Result(False, None, str(e))
+    except Exception as e:  # a harness failure is a failed row, with the cause
+        tb = traceback.format_exception_only(type(e), e)[-1].strip()
+        return Result(False, None, f"error: {tb[:400]}")
+
+
+def run_rows_sync(rows: list[Row] | tuple[Row, ...], on_result: Callable[[Row, Result], None] | None = None) -> list[tuple[Row, Result]]:
+    out = []
+    for row in rows:
+        res = asyncio.run(run_row(row))
+        out.append((row, res))
+        if on_result:
+            on_result(row, res)
+    return out

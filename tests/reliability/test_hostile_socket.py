@@ -1,0 +1,261 @@
+"""Hostile input on the control socket of a daemon that is flying (OFFBOARD hold, engaged).
+
+Property (hypothesis): every request line that the protocol rejects is answered with one
+``ok: false`` line naming what is wrong (or the connection is dropped), and the daemon keeps
+flying exactly what it flew: same state, same setpoint, ground truth within 0.3 m of where the
+hover settled. Plus huge lines, partial lines, floods, many clients at once, clients that
+connect and hang, memory bounded, and a world-accessible socket refused at start-up.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import types
+
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from daemon import commands as C
+from daemon.sim.testing import free_udp_port
+from tests.reliability.flying import Flying, rss_kb, run_flying
+from tests.service.harness import daemon_process
+
+pytestmark = pytest.mark.timeout(240)
+
+CMDS = ["status", "engage", "takeoff", "goto", "velocity", "hold", "land", "release", "profile", "sticks", "waypoints", "follow"]
+FIELDS = ["cmd", "mode", "alt_m", "n", "e", "d", "yaw_rad", "yaw_deg", "vn", "ve", "vd", "yaw_rate_rad_s", "yaw_rate_deg_s", "ttl_s",
+          "name", "roll", "pitch", "yaw", "throttle", "points", "cruise_speed_m_s", "acceptance_radius_m", "offset"]
+
+scalars = (st.none() | st.booleans() | st.integers(min_value=-(10 ** 400), max_value=10 ** 400)
+           | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=12)
+           | st.sampled_from(["OFFBOARD", "MANUAL", "sim", "../../etc/passwd", "\x00", "NaN", "1e999"]))
+values = st.recursive(scalars, lambda c: st.lists(c, max_size=5) | st.dictionaries(st.text(max_size=6), c, max_size=4), max_leaves=12)
+objects = st.builds(lambda cmd, args: {"cmd": cmd, **args},
+                    st.sampled_from(CMDS) | st.text(max_size=10) | values,
+                    st.dictionaries(st.sampled_from(FIELDS) | st.text(max_size=8), values, max_size=6))
+
+
+def _dump(obj: object) -> bytes:
+    try:
+        return json.dumps(obj).encode()  # NaN/Infinity literals and 400-digit ints on purpose
+    except (ValueError, TypeError):
+        return b"{}"
+
+
+lines = st.one_of(
+    objects.map(_dump),
+    objects.map(_dump).flatmap(lambda b: st.integers(0, max(0, len(b) - 1)).map(lambda i: b[:i])),  # cut short
+    st.binary(max_size=300),
+    st.text(max_size=200).map(lambda s: s.encode("utf-8", "surrogatepass") if s else b""),
+    values.map(_dump),  # JSON that is not an object
+).map(lambda b: b.replace(b"\n", b" ") + b"\n")
+
+
+def _rejected_by_protocol(f: Flying, line: bytes) -> bool:
+    """True when the daemon's own parser rejects the line (or it is a status request): only
+    such lines are sent, because an accepted command would rightly change the flight."""
+    cfg = f.app.cfg
+    try:
+        cmd = C.parse_request(line.rstrip(b"\n"), cfg.limits, profiles=tuple(cfg.profiles), geofence=cfg.failsafe.geofence)
+    except C.RequestError:
+        return True
+    return isinstance(cmd, C.Status)
+
+
+def test_hostile_requests_while_flying():
+    """One flight: fuzzed requests, then huge/partial lines, a flood and many clients at once."""
+
+    def attack(f: Flying) -> None:
+        fuzzed_requests_answered_and_change_nothing(f)
+        huge_partial_flood_and_many_clients(f)
+
+    run_flying(attack)
+
+
+def fuzzed_requests_answered_and_change_nothing(flying: Flying) -> None:
+    seen = {"answered": 0, "dropped": 0}
+
+    @settings(max_examples=250, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @given(line=lines)
+    def prop(line: bytes) -> None:
+        assume(_rejected_by_protocol(flying, line))
+        rep = flying.request(line)
+        if not rep:
+            assert not line.strip(), f"dropped without a reply: {line[:80]!r}"
+            seen["dropped"] += 1
+            return
+        assert rep.endswith(b"\n") and rep.count(b"\n") == 1, rep[:200]
+        r = json.loads(rep)
+        if r["ok"]:
+            assert "state" in r and r["state"]["state"] == "engaged", r
+        else:
+            assert isinstance(r["error"], str) and r["error"], r
+        seen["answered"] += 1
+        assert flying.app.sv.state.value == "engaged", flying.app.sv
+
+    prop()
+    assert seen["answered"] > 100, seen
+    flying.assert_still_flying_what_it_flew()
+
+
+def _raw(path: str) -> socket.socket:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(15.0)
+    s.connect(path)
+    return s
+
+
+def _read_lines(s: socket.socket, n: int) -> list[bytes]:
+    buf = b""
+    while buf.count(b"\n") < n:
+        chunk = s.recv(1 << 16)
+        if not chunk:
+            break
+        buf += chunk
+    return buf.splitlines()
+
+
+def huge_partial_flood_and_many_clients(flying: Flying) -> None:
+    limit = flying.app.cfg.limits.max_request_bytes
+    # a line longer than the limit: an error naming the limit, then the connection is closed
+    s = _raw(flying.sock)
+    try:
+        try:
+            s.sendall(b'{"cmd": "status", "x": "' + b"a" * (limit + 100))
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+        got = _read_lines(s, 1)
+        assert got and not json.loads(got[0])["ok"] and str(limit) in json.loads(got[0])["error"], got[:1]
+        assert s.recv(1) == b""  # closed
+    finally:
+        s.close()
+
+    # a partial line, then the client closes its side: answered (as a malformed request)
+    rep = flying.request(b'{"cmd": "goto", "n": 1')
+    assert rep and not json.loads(rep)["ok"], rep
+
+    # a flood on one connection: every line answered, in order
+    s = _raw(flying.sock)
+    try:
+        n = 3000
+        body = b"".join((b'{"cmd": "status"}\n' if i % 3 == 0 else b'{"cmd": "goto", "n": "x"}\n') for i in range(n))
+        sender = threading.Thread(target=s.sendall, args=(body,))
+        sender.start()
+        got = _read_lines(s, n)
+        sender.join(30.0)
+        assert len(got) == n, len(got)
+        oks = [json.loads(x)["ok"] for x in got]
+        assert oks == [i % 3 == 0 for i in range(n)]
+    finally:
+        s.close()
+
+    # many clients at once: each is served or told there are too many, none is left unanswered
+    maxc = flying.app.cfg.socket.max_clients
+    socks = [_raw(flying.sock) for _ in range(3 * maxc)]
+    try:
+        for x in socks:
+            x.sendall(b'{"cmd": "status"}\n')
+        replies = [json.loads(_read_lines(x, 1)[0]) for x in socks]
+    finally:
+        for x in socks:
+            x.close()
+    served = sum(r["ok"] for r in replies)
+    assert served >= maxc, served
+    assert all(r["ok"] or "too many clients" in r["error"] for r in replies), replies
+    flying.assert_still_flying_what_it_flew()
+
+
+def test_hung_clients_do_not_lock_out_the_operator():
+    run_flying(hung_clients_do_not_lock_out_the_operator)
+
+
+def hung_clients_do_not_lock_out_the_operator(flying: Flying) -> None:
+    """Clients that connect and never send (or send half a line and hang) must not keep a
+    ``hold``/``land`` from the operator out forever: they are dropped (issue 8: every client
+    answered or dropped). Waited for up to 30 s of wall time."""
+    maxc = flying.app.cfg.socket.max_clients
+    hung = [_raw(flying.sock) for _ in range(maxc)]
+    hung[0].sendall(b'{"cmd": "hold"')  # half a line, then silence
+    try:
+        time.sleep(0.5)
+        answered = None
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end:
+            rep = json.loads(flying.request(b'{"cmd": "status"}\n') or b'{"ok": false, "error": "dropped"}')
+            if rep["ok"]:
+                answered = rep
+                break
+            time.sleep(1.0)
+        dropped = 0
+        for x in hung:
+            x.settimeout(0.2)
+            try:
+                dropped += x.recv(1 << 16) == b""
+            except (socket.timeout, ConnectionResetError):
+                pass
+        assert answered is not None, (f"{maxc} idle clients (max_clients) locked every other client out for 30 s; "
+                                      f"{dropped} of them dropped: no idle timeout on the control socket")
+    finally:
+        for x in hung:
+            x.close()
+    flying.assert_still_flying_what_it_flew()
+
+
+def _fake_vehicle() -> types.SimpleNamespace:
+    return types.SimpleNamespace(mavlink_url=f"udpin://127.0.0.1:{free_udp_port()}")  # nobody there
+
+
+def test_memory_bounded_under_hostile_clients(tmp_path):
+    with daemon_process(_fake_vehicle(), tmp=str(tmp_path)) as d:
+        d.wait_ready(lambda s: s["state"] == "disconnected")
+        limit = 1 << 20
+        rss0 = rss_kb(d.proc.pid)
+        for round_ in range(3):
+            socks = []
+            for _ in range(8):  # max_clients, each holding a line of almost the limit
+                s = _raw(d.sock)
+                s.sendall(b'{"cmd": "status", "pad": "' + b"x" * (limit - 100))
+                socks.append(s)
+            flood = _raw(d.sock)
+            for s in socks:
+                s.close()
+            flood.close()
+            s = _raw(d.sock)
+            s.sendall(b'{"cmd": "nope"}\n' * 5000)
+            assert len(_read_lines(s, 5000)) == 5000
+            s.close()
+        time.sleep(0.5)
+        rss1 = rss_kb(d.proc.pid)
+        print(f"hostile_memory rss_start_kb={rss0} rss_end_kb={rss1}")
+        assert d.proc.poll() is None, d.tail()
+        assert d.ctl("status")["ok"]
+        # 8 clients x 1 MiB buffered at most at any time; allow interpreter slack
+        assert rss1 - rss0 < 48 * 1024, (rss0, rss1)
+
+
+@pytest.mark.parametrize("mode", ["0o666", "0o777", "0o662"])
+def test_world_accessible_socket_refused_at_startup(tmp_path, mode):
+    """The control socket flies the vehicle: a mode that lets other users in must be refused
+    (config error or start-up refusal), never served."""
+    with daemon_process(_fake_vehicle(), config=f"socket:\n  mode: {mode}\n", tmp=str(tmp_path)) as d:
+        rc, answered = None, False
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end and rc is None and not answered:
+            try:
+                rc = d.proc.wait(timeout=0.2)
+            except subprocess.TimeoutExpired:
+                try:
+                    answered = bool(d.ctl("status").get("ok"))  # it serves: no need to wait longer
+                except (OSError, ValueError):
+                    pass
+        mode_now = oct(os.stat(d.sock).st_mode & 0o777) if os.path.exists(d.sock) else None
+        assert not answered and rc not in (None, 0), f"daemon started and serves a socket with mode {mode_now} (configured {mode}); rc={rc}"
+        assert "socket" in d.tail(), d.tail()
