@@ -171,7 +171,6 @@ class SimQuad:
         self._yaw_sp = 0.0
         self._yaw_hold: float | None = None
         self._target: list[float] = [NAN, NAN, NAN]
-        self._vz_target = NAN
         self._sp_in: tuple = ((NAN,) * 3, (NAN,) * 3, (NAN,) * 3, NAN, NAN)
         self._sticks = (0.0, 0.0, 0.0, 0.5)
         self._stick_lock_xy = False
@@ -188,7 +187,11 @@ class SimQuad:
     def _check_param(self, name: str, value: float) -> None:
         if name not in self.model.px4_params:
             raise ValueError(f"unknown simulator parameter {name!r}")
-        if not math.isfinite(float(value)):
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"parameter {name} must be a number, got {value!r}") from None
+        if not math.isfinite(v):
             raise ValueError(f"parameter {name} must be finite, got {value!r}")
 
     def set_param(self, name: str, value: float) -> None:
