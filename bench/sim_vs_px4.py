@@ -52,7 +52,7 @@ def main() -> int:
     out["land_rate_4_1"] = (sim["rate_4_1"], px4["rate_4_1"])
     out["land_rate_last_0p5"] = (sim["rate_last_05"], px4["rate_last_05"])
     out["land_touchdown_s"] = (sim["td"], px4["td"])
-    out["land_disarm_s"] = (ld["ev"]["disarm"], 15.20)
+    out["land_disarm_s"] = (ld["ev"]["disarm"], TB._event(TB.TKO, "vehicle_status", "land", "AUTO_LOITER"))
     br = TB.brake_run.__wrapped__()
     gtb = [(float(r["t_rel_s"]), 0.0, float(r["vn_m_s"]), float(r["n_m"])) for r in P.rows(TB.HB, "gt", "brake_hold") if float(r["t_rel_s"]) >= 0.0]
     px4 = TB._brake([r for r in gtb if r[0] <= 15.0])

@@ -20,6 +20,7 @@ Tolerances, and why:
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -108,9 +109,12 @@ def test_thrust_step_matches_px4(phase, sign):
 
 
 def test_hover_thrust_equals_px4s():
-    """SIH's m g / (4 T_MAX) = 0.4904; PX4's recorder found 0.4903-0.4904 by its altitude loop."""
-    px4_found = 0.4903
-    assert MODELS["sihsim_quadx"].hover_command == pytest.approx(px4_found, abs=0.0005)
+    """SIH's m g / (4 T_MAX) = 0.4904; PX4's recorder found 0.4903-0.4904 by its altitude loop
+    (meta.json), and the offboard-loss hovers 0.4895 and 0.4908."""
+    meta = json.loads((P.DATA_DIR / "meta.json").read_text())
+    for found in (meta["attitude_steps"]["hover_thrust_found"], meta["offboard_loss"]["obl5"]["hover_thrust"],
+                  meta["offboard_loss"]["obl0"]["hover_thrust"]):
+        assert MODELS["sihsim_quadx"].hover_command == pytest.approx(found, abs=0.001)
 
 
 def test_px4_hover_commands_hold_our_altitude():
