@@ -115,7 +115,9 @@ class App:
         self.clock = LoopClock(cfg.control.rate_hz, time.monotonic())
         self.watchdog = Watchdog(cfg.failsafe.loop_stall_s, self._on_stall_thread, lambda: self._commanding_flag)
         self._commanding_flag = False
-        self._t_ctrl: float | None = None
+        self._t_ctrl: float | None = None  # estimate time the law last ran on
+        self._out_fresh: ControlOutput | None = None  # its output, re-sent until a new estimate
+        self.computed = 0
         self._prev_odom: tm.Odometry | None = None
         self._reset_jump_m = 0.0
         self._tasks: set[asyncio.Task] = set()
@@ -188,8 +190,13 @@ class App:
     def _spawn(self, coro: Any, name: str) -> asyncio.Task:
         t = asyncio.create_task(coro, name=name)
         self._tasks.add(t)
-        t.add_done_callback(self._tasks.discard)
+        t.add_done_callback(self._task_done)
         return t
+
+    def _task_done(self, t: asyncio.Task) -> None:
+        self._tasks.discard(t)
+        if not t.cancelled() and t.exception() is not None:
+            log.error("task_failed", task=t.get_name(), error=repr(t.exception()))
 
     def _on_connection_change(self, connected: bool) -> None:
         if connected:
@@ -200,9 +207,7 @@ class App:
         self.rc_map = rc_map_from_config(self.cfg, params)
         hover = self.cfg.params(self.profile).hover_thrust
         self.param_warnings = []
-        for event, fields in check_vehicle_params(params, hover):
-            if event == "profile_hover_thrust_far_from_vehicle" and abs(params["MPC_THR_HOVER"] - hover) <= self.cfg.control.hover_warn_diff:
-                continue
+        for event, fields in check_vehicle_params(params, hover, self.cfg.control.hover_warn_diff):
             self.param_warnings.append({"event": event, **fields})
             log.warning(event, **fields)
         log.info("vehicle_params", **{k: v for k, v in params.items()})
@@ -245,18 +250,28 @@ class App:
         out: ControlOutput | None = None
         finite = True
         if self.sv.commanding and state is not None:
-            dt = control_dt(state.t_s, self._t_ctrl, self.clock.period_s)
-            self._t_ctrl = state.t_s if (self._t_ctrl is None or state.t_s > self._t_ctrl) else self._t_ctrl + dt
-            try:
-                out = self.controller.update(state, self._control_input(now, state), dt)
-            except Exception as e:
-                log.exception("controller_failed", error=repr(e))
-                self._apply(S.step(self.sv, S.ControllerFault("controller_exception", repr(e)), now), now)
-                out = None
+            # The law runs once per new estimate, with dt between the estimates' own timestamps
+            # (like PX4's mc_pos_control). A tick without a new sample re-sends the last output:
+            # running the law on the same sample and then on the next one with a ~2 ms dt would
+            # turn the velocity derivative into spikes.
+            fresh = self._t_ctrl is None or self._out_fresh is None or state.t_s != self._t_ctrl
+            if fresh:
+                dt = control_dt(state.t_s, self._t_ctrl, self.clock.period_s)
+                self._t_ctrl = state.t_s
+                try:
+                    out = self.controller.update(state, self._control_input(now, state), dt)
+                except Exception as e:
+                    log.exception("controller_failed", error=repr(e))
+                    self._apply(S.step(self.sv, S.ControllerFault("controller_exception", repr(e)), now), now)
+                    out = None
+                self._out_fresh = out
+                self.clock.state_age_s.append(snap.odom_age_s)
+                self.computed += 1
+            else:
+                out = self._out_fresh
             if out is not None:
                 finite = all(math.isfinite(x) for x in (out.roll_rad, out.pitch_rad, out.yaw_rad, out.thrust))
                 self.last_out = out
-            self.clock.state_age_s.append(snap.odom_age_s)
         obs = self._observation(snap, state, out, finite, now)
         self._apply(S.step(self.sv, S.Tick(obs), now), now)
 
@@ -405,6 +420,7 @@ class App:
         filters. ``PositionController.reset()`` means "disarmed on the ground": after it, a law
         engaged in flight would spool down as if before a takeoff and drop the vehicle."""
         self._t_ctrl = None
+        self._out_fresh = None
         if not self._in_air() or reason == "arming_edge":
             self.controller.reset()
             return
@@ -561,7 +577,7 @@ class App:
             },
             "profile": self.profile,
             "hover_thrust": out.hover_thrust if out is not None else None,
-            "loop": {**self.clock.figures(), "watchdog_trips": self.watchdog.trips, "setpoints_sent": self.vehicle.setpoints_sent},
+            "loop": {**self.clock.figures(), "watchdog_trips": self.watchdog.trips, "setpoints_sent": self.vehicle.setpoints_sent, "law_runs": self.computed},
             "vehicle_warnings": self.param_warnings,
             "config": self.cfg.source,
         }

@@ -498,7 +498,7 @@ def _set_if_pending(fut: asyncio.Future, value: Any) -> None:
         fut.set_result(value)
 
 
-def check_vehicle_params(params: dict[str, float], profile_hover_thrust: float) -> list[tuple[str, dict[str, Any]]]:
+def check_vehicle_params(params: dict[str, float], profile_hover_thrust: float, hover_warn_diff: float = 0.08) -> list[tuple[str, dict[str, Any]]]:
     """Warnings (event, fields) about vehicle settings that matter to us."""
     out: list[tuple[str, dict[str, Any]]] = []
     act = params.get("COM_OBL_RC_ACT")
@@ -507,7 +507,7 @@ def check_vehicle_params(params: dict[str, float], profile_hover_thrust: float) 
         out.append(("px4_offboard_loss_action_not_hold", {"COM_OBL_RC_ACT": int(act), "action": names.get(int(act), "?"),
                     "hint": "set COM_OBL_RC_ACT=5 so that PX4 holds position when our setpoints stop (with 0 and no RC it descends without holding position)"}))
     hover = params.get("MPC_THR_HOVER")
-    if hover is not None and abs(hover - profile_hover_thrust) > 0.08:
+    if hover is not None and abs(hover - profile_hover_thrust) > hover_warn_diff:
         out.append(("profile_hover_thrust_far_from_vehicle", {"MPC_THR_HOVER": round(hover, 3), "profile": round(profile_hover_thrust, 3)}))
     loss_t = params.get("COM_OF_LOSS_T")
     if loss_t is not None and loss_t > 2.0:

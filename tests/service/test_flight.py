@@ -76,7 +76,11 @@ def test_takeoff_hover_goto_waypoints_velocity_expiry_land():
 
 def test_follow_target():
     async def main():
-        async with daemon_with_sim() as h:
+        # the vehicle's offboard-loss action is not Hold: the daemon says so at start-up
+        async with daemon_with_sim(params={"COM_OBL_RC_ACT": 0}) as h:
+            await h.until_state(lambda a: bool(a.param_warnings), 10.0)
+            warns = (await h.ok("status"))["vehicle_warnings"]
+            assert [w for w in warns if w["event"] == "px4_offboard_loss_action_not_hold" and w["COM_OBL_RC_ACT"] == 0], warns
             g = (await h.truth())["pos_ned"]
             await h.takeoff(2.0)
             # a target walking east at 1 m/s, updates at 5 Hz (sim time), offset 1 m north of it

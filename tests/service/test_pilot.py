@@ -25,8 +25,36 @@ def test_stick_modes_and_pilot_takeover():
         # COM_RCL_EXCEPT=6: PX4 ignores RC loss in OFFBOARD and Hold, so the daemon's own trigger is seen
         async with daemon_with_sim("", params={"COM_RCL_EXCEPT": 6}) as h:
             await h.takeoff(2.0)
+            await h.sleep_sim(1.0)
+            # record every setpoint sent, to see the mode switch is bumpless
+            sent: list[tuple[float, float, float, float]] = []
+            orig = h.app.vehicle.send_attitude
+
+            def rec(r, p, y, t):
+                sent.append((r, p, y, t))
+                return orig(r, p, y, t)
+
+            h.app.vehicle.send_attitude = rec
+            await h.sleep_sim(0.5)
+            n_before = len(sent)
             # POSCTL with virtual sticks: centred holds, pitch forward flies north, centred stops
             await _engage(h, "POSCTL")
+            await h.sleep_sim(0.5)
+            # the estimate is noisy (tick-to-tick attitude jitter of several degrees in any
+            # mode), so compare the 0.4 s before the switch with the 0.4 s after it
+            before, after = sent[n_before - 20:n_before], sent[n_before:n_before + 20]
+
+            def mean(xs, i):
+                return sum(x[i] for x in xs) / len(xs)
+
+            def peak(xs, i):
+                return max(abs(x[i]) for x in xs)
+
+            d = [abs(mean(after, i) - mean(before, i)) for i in (0, 1, 3)]
+            print(f"bumpless AUTO->POSCTL: mean change roll {d[0]:.2f} deg, pitch {d[1]:.2f} deg, thrust {d[2]:.3f}; "
+                  f"peak roll/pitch before {peak(before, 0):.1f}/{peak(before, 1):.1f}, after {peak(after, 0):.1f}/{peak(after, 1):.1f} deg")
+            assert d[0] < 2.5 and d[1] < 2.5 and d[2] < 0.05  # hover thrust jitters by +-0.04 tick to tick
+            assert peak(after, 0) < peak(before, 0) + 4.0 and peak(after, 1) < peak(before, 1) + 4.0
             p0 = (await h.truth())["pos_ned"]
             p1 = (await h.sleep_sim(2.0))["pos_ned"]
             assert dist(p0, p1) < 0.3
