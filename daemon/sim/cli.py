@@ -70,6 +70,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="control channel TCP port on 127.0.0.1 (default 14700+N; 0 = any free port)")
     p.add_argument("--instant", action="store_true",
                    help="skip PX4's start-up delays (heartbeat 1.2 s, position 1.7 s, armable 4.5 s)")
+    p.add_argument("--estimator", choices=("px4like", "perfect"), default="px4like",
+                   help="px4like: the estimate errs like EKF2 on SIH (default); perfect: estimate = truth")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a PX4 parameter at boot (repeatable), e.g. COM_OBL_RC_ACT=0")
     p.add_argument("--rc", action="store_true", help="the virtual transmitter is on from boot")
@@ -110,7 +112,10 @@ def build(args: argparse.Namespace, log: Any) -> tuple[Any, dict[str, int]]:
     from daemon.sim.estimator import EstimatorConfig
 
     # --instant: the estimate is valid from the first step too (PX4's 1.7 s otherwise)
-    estimator = EstimatorConfig(instant=True) if args.instant else None
+    if args.estimator == "perfect":
+        estimator = EstimatorConfig.perfect(instant=args.instant)
+    else:
+        estimator = EstimatorConfig(instant=True) if args.instant else None
     quad = SimQuad(model, seed=args.seed, wind=wind, estimator=estimator)
     boot = Boot.instant() if args.instant else Boot()
     ap = Autopilot(quad, params, boot, random.Random(args.seed + 7919), log=log)

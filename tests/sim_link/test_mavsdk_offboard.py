@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import asyncio
 import csv
+import math
 import os
+import statistics
 
 import pytest
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
-from mavsdk.plugins.offboard import Attitude, OffboardError, OffboardResult
+from mavsdk.plugins.offboard import Attitude, AttitudeRate, OffboardError, OffboardResult
 from mavsdk.plugins.telemetry import FlightMode
 
 from daemon.sim.models import get_model
@@ -70,16 +72,22 @@ def test_offboard_attitude_hover_loss_resume_and_descend() -> None:
                 await d.offboard.start()
                 tr = d.truth()
                 assert tr["mode"] == "OFFBOARD" and tr["flying"] == "offboard_attitude"
-                p0 = tr["pos_ned"]
-                t0 = tr["t_s"]
-                worst = 0.0
-                while tr["t_s"] - t0 < 5.0:
-                    await asyncio.sleep(0.05)
-                    tr = d.truth()
-                    worst = max(worst, dist(tr["pos_ned"], p0))
-                print(f"hover at thrust {hover:.4f}: max distance {worst:.3f} m in 5 s")
-                assert worst < 0.3, f"hover at thrust {hover:.4f} moved {worst:.2f} m in 5 s"
+                worst_z, worst_xy = await hover_excursion(d, 5.0)
+                print(f"hover at thrust {hover:.4f}, PX4-like estimate: max |dz| {worst_z:.3f} m, "
+                      f"max horizontal {worst_xy:.3f} m in 5 s")
+                # The thrust holds the altitude; horizontally the vehicle levels its *estimated*
+                # attitude and drifts with the estimate's tilt error, as PX4 did (1.3 m in 10 s).
+                assert worst_z < 0.3 and worst_xy < 1.0, (worst_z, worst_xy)
                 await d.wait_mode(FlightMode.OFFBOARD, 3)
+
+                # body rates (SET_ATTITUDE_TARGET with the attitude ignored): yaw at 30 deg/s
+                await d.offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 30.0, hover))
+                sim.control.sleep_sim(1.0)
+                r = [math.degrees(sim.control.truth()["omega_frd"][2]) for _ in range(5)]
+                assert 20.0 < statistics.mean(r) < 40.0, r
+                yaw = await d.yaw_deg()
+                await d.offboard.set_attitude(Attitude(0.0, 0.0, yaw, hover))
+                sim.control.sleep_sim(1.0)
 
                 # 3. Setpoints stop (destroy the plugin, as the recording did): Hold after
                 #    COM_OF_LOSS_T, timed like PX4 (ref5 after the last setpoint).
@@ -148,3 +156,41 @@ def test_offboard_attitude_hover_loss_resume_and_descend() -> None:
 
 async def _true(v: bool) -> bool:
     return v
+
+
+async def hover_excursion(d, seconds: float) -> tuple[float, float]:
+    """Largest vertical and horizontal distance (truth) from the start over ``seconds`` sim time."""
+    tr = d.truth()
+    p0, t0 = tr["pos_ned"], tr["t_s"]
+    worst_z = worst_xy = 0.0
+    while tr["t_s"] - t0 < seconds:
+        await asyncio.sleep(0.05)
+        tr = d.truth()
+        worst_z = max(worst_z, abs(tr["pos_ned"][2] - p0[2]))
+        worst_xy = max(worst_xy, dist(tr["pos_ned"][:2], p0[:2]))
+    return worst_z, worst_xy
+
+
+@pytest.mark.timeout(90)
+def test_attitude_hover_at_model_hover_thrust_within_0_3_m() -> None:
+    """With an exact estimate the vehicle levels its true attitude: the model's hover thrust
+    then holds it in place (within 0.3 m for 5 s, all axes)."""
+    hover = get_model("sihsim_quadx").hover_command
+
+    async def body() -> None:
+        with start_sim(params={"MIS_TAKEOFF_ALT": 2.5}, extra_args=["--estimator", "perfect"]) as sim:
+            async with connect(sim) as d:
+                await d.takeoff_to_hold()
+                sim.control.sleep_sim(2.0)
+                yaw = await d.yaw_deg()
+                await d.offboard.set_attitude(Attitude(0.0, 0.0, yaw, hover))
+                sim.control.sleep_sim(1.0)
+                await d.offboard.start()
+                assert d.truth()["mode"] == "OFFBOARD"
+                worst_z, worst_xy = await hover_excursion(d, 5.0)
+                worst = math.hypot(worst_z, worst_xy)
+                print(f"hover at thrust {hover:.4f}, exact estimate: max |dz| {worst_z:.3f} m, "
+                      f"max horizontal {worst_xy:.3f} m in 5 s")
+                assert worst < 0.3, (worst_z, worst_xy)
+                assert d.truth()["mode"] == "OFFBOARD"
+    asyncio.run(body())
