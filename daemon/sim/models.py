@@ -114,7 +114,7 @@ PX4_DEFAULTS: Mapping[str, float] = MappingProxyType(
         "MIS_TAKEOFF_ALT": 2.5,
         "NAV_ACC_RAD": 2.0,
         "NAV_MC_ALT_RAD": 0.8,
-        "RTL_RETURN_ALT": 60.0,
+        "RTL_RETURN_ALT": 30.0,
         "COM_SPOOLUP_TIME": 1.0,
         "LNDMC_Z_VEL_MAX": 0.25,
         "LNDMC_XY_VEL_MAX": 1.5,

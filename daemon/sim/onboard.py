@@ -504,8 +504,9 @@ class PositionControl:
             if not _isfinite(acc[i]):
                 acc[i] = 0.0
 
-        # Acceleration -> thrust vector with hover thrust, tilt limit.
-        bz = [-acc[0], -acc[1], GRAVITY_M_S2 - acc[2]]
+        # Acceleration -> thrust vector with hover thrust, tilt limit. The attitude assumes
+        # gravity alone vertically (PX4's default MPC_ACC_DECOUPLE = 1).
+        bz = [-acc[0], -acc[1], GRAVITY_M_S2]
         n = math.sqrt(bz[0] * bz[0] + bz[1] * bz[1] + bz[2] * bz[2])
         bz = [bz[0] / n, bz[1] / n, bz[2] / n] if n > 1e-6 else [0.0, 0.0, 1.0]
         bz = _limit_tilt(bz, self.tilt_max)

@@ -107,3 +107,27 @@ def test_position_control_limits_tilt_and_ignores_nan_axes():
     # Horizontal: acceleration 0 only, no position/velocity control: level, at hover thrust.
     assert thr[0] == pytest.approx(0.0) and thr[1] == pytest.approx(0.0) and thr[2] == pytest.approx(-0.5)
     assert all(math.isfinite(x) for x in thr)
+
+
+def test_onboard_defaults_are_px4s_own():
+    """Every PX4 parameter the onboard controllers read has the value PX4 SITL reported
+    (params.csv, read with MAVSDK after a clean boot), so the sim flies PX4's tuning."""
+    import csv
+
+    from daemon.sim.models import PX4_DEFAULTS
+    from simphys_px4 import DATA_DIR
+
+    with open(DATA_DIR / "params.csv", newline="") as f:
+        px4 = {r["name"]: float(r["value"]) for r in csv.DictReader(f)}
+    missing = [k for k in PX4_DEFAULTS if k not in px4]
+    assert not missing
+    wrong = {k: (v, px4[k]) for k, v in PX4_DEFAULTS.items() if abs(px4[k] - v) > 1e-6 * max(1.0, abs(v))}
+    assert not wrong
+    sih = MODELS["sihsim_quadx"]
+    for name, value in (("SIH_MASS", sih.mass_kg), ("SIH_IXX", sih.ixx), ("SIH_IYY", sih.iyy), ("SIH_IZZ", sih.izz),
+                        ("SIH_T_MAX", sih.thrust_max_n), ("SIH_Q_MAX", sih.torque_max_nm), ("SIH_T_TAU", sih.motor_tau_s),
+                        ("SIH_KDV", sih.drag_linear_n_per_m_s), ("SIH_KDW", sih.ang_damping_nm_per_rad_s),
+                        ("SIH_L_ROLL", abs(sih.rotors[0].y_m)), ("SIH_L_PITCH", abs(sih.rotors[0].x_m))):
+        assert px4[name] == pytest.approx(value), name
+    for i, r in enumerate(sih.rotors):
+        assert (px4[f"CA_ROTOR{i}_PX"], px4[f"CA_ROTOR{i}_PY"], px4[f"CA_ROTOR{i}_KM"]) == pytest.approx((r.ca_px, r.ca_py, r.ca_km))
