@@ -45,7 +45,7 @@ class Restarted:
 @contextlib.contextmanager
 def crash_and_restart(tmp: str) -> Iterator[Restarted]:
     """Take off with one daemon, SIGKILL it mid-goto, let PX4's Hold settle, start another."""
-    with start_sim(params={"COM_OBL_RC_ACT": 5, "COM_OF_LOSS_T": 1.0}, seed=int(__import__("os").environ.get("OPS_SEED", "3"))) as sim:
+    with start_sim(params={"COM_OBL_RC_ACT": 5, "COM_OF_LOSS_T": 1.0}, seed=3) as sim:
         ground = sim.control.truth()["pos_ned"]
         with daemon_process(sim, tmp=tmp) as d1:
             d1.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN")
