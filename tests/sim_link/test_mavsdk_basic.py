@@ -258,3 +258,31 @@ def test_gcs_link_carries_telemetry_and_commands() -> None:
 
 async def _true(v: bool) -> bool:
     return v
+
+
+@pytest.mark.timeout(60)
+def test_mavlink_joystick_is_an_rc_input() -> None:
+    """MANUAL_CONTROL (MAVSDK's ManualControl; PX4 SITL's COM_RC_IN_MODE 1 takes a joystick)
+    drives the RC: visible in RC_CHANNELS, lost COM_RC_LOSS_T after it stops."""
+    from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
+
+    async def body() -> None:
+        with start_sim() as sim:
+            async with connect(sim) as d:
+                await d.wait_health_ok()
+                mc = ManualControlAsync(d.system)
+                rc = Collector(d.direct.subscribe_message("RC_CHANNELS"), direct_fields)
+                t0 = d.truth()["t_s"]
+                while d.truth()["t_s"] - t0 < 1.0:
+                    await mc.set_manual_control_input(0.5, 0.0, 0.5, 0.0)  # pitch forward half
+                    await asyncio.sleep(0.05)
+                tr = d.truth()
+                assert tr["rc"]["connected"] and not tr["rc"]["lost"]
+                assert tr["rc"]["sticks"] == pytest.approx([0.0, 0.5, 0.0, 0.5])
+                await asyncio.sleep(0.1)
+                msgs = await rc.stop()
+                assert msgs and msgs[-1]["chan2_raw"] == 1750
+                tr = sim.control.sleep_sim(1.0)  # nothing sent for > COM_RC_LOSS_T 0.5 s
+                assert tr["rc"]["lost"]
+                mc.destroy()
+    asyncio.run(body())
