@@ -305,7 +305,11 @@ class App:
     @staticmethod
     def _pos_valid(snap: tm.Snapshot) -> bool:
         od = snap.odom
-        return od is not None and bool(np.all(np.isfinite(od.pos_ned))) and bool(np.all(np.isfinite(od.vel_ned))) and snap.healthy
+        if od is None or not snap.healthy:
+            return False
+        pos, vel = np.asarray(od.pos_ned), np.asarray(od.vel_ned)
+        # finite and physically plausible for a multicopter (not a corrupted or runaway estimate)
+        return bool(np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.abs(pos) < 1e5) and np.all(np.abs(vel) < 100.0))
 
     def _control_input(self, now: float, state: VehicleState) -> ControlInput:
         mode = self.sv.mode or Mode.OFFBOARD
@@ -376,6 +380,7 @@ class App:
             healthy=snap.healthy,
             pos_age_s=snap.odom_age_s,
             att_age_s=snap.att_age_s,
+            att_valid=snap.q_ned_frd is not None,
             link_age_s=snap.link_age_s,
             reset_jump_m=self._reset_jump_m,
             tilt_deg=tm.tilt_deg_of(snap.q_ned_frd) if snap.q_ned_frd is not None else 0.0,

@@ -86,6 +86,7 @@ class Observation:
     healthy: bool = False  # local position ok (PX4 health)
     pos_age_s: float = math.inf
     att_age_s: float = math.inf
+    att_valid: bool = True  # the attitude sample is a rotation (finite unit quaternion)
     link_age_s: float = math.inf  # since the last heartbeat
     reset_jump_m: float = 0.0  # size of an estimator reset seen this tick
     tilt_deg: float = 0.0
@@ -280,6 +281,8 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
         return f"position sample stale ({obs.pos_age_s:.2f} s old)"
     if not obs.healthy:
         return "vehicle not healthy (local position not ok)"
+    if not obs.att_valid:
+        return "attitude estimate invalid"
     for axis, i, rng in (("north", 0, limits.geofence_north_m), ("east", 1, limits.geofence_east_m), ("down", 2, limits.geofence_down_m)):
         if _outside(obs.pos_ned[i], rng) > 0.0:
             return f"outside the geofence ({axis} {obs.pos_ned[i]:.2f} m not in [{rng[0]}, {rng[1]}])"  # type: ignore[index]
@@ -310,6 +313,8 @@ def check_failsafes(sv: Supervisor, obs: Observation, now_s: float) -> tuple[Fai
         return fs("position_stale", obs.pos_age_s, lim.position_stale_s), tracking_since  # type: ignore[arg-type]
     if _enabled(lim.attitude_stale_s) and obs.att_age_s > lim.attitude_stale_s:  # type: ignore[operator]
         return fs("attitude_stale", obs.att_age_s, lim.attitude_stale_s), tracking_since  # type: ignore[arg-type]
+    if not obs.att_valid:
+        return fs("attitude_invalid", math.nan, 0.0), tracking_since
     if _enabled(lim.reset_jump_max_m) and obs.reset_jump_m > lim.reset_jump_max_m:  # type: ignore[operator]
         return fs("reset_jump", obs.reset_jump_m, lim.reset_jump_max_m), tracking_since  # type: ignore[arg-type]
     if not obs.output_finite:

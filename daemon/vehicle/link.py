@@ -282,6 +282,7 @@ class Vehicle:
         q = att[0] if att else None
         if q is None and odom is not None and odom.q_ned_frd is not None:
             q, t_att = odom.q_ned_frd, t_odom
+        q = tm.unit_quaternion(q)  # None when not finite or not a rotation: attitude invalid
         hb, t_hb = self.heartbeat.get()
         health, _ = self.health.get()
         batt, t_batt = self.battery.get()

@@ -103,6 +103,19 @@ def decode_local_position_ned(fields: dict[str, Any]) -> Odometry:
     )
 
 
+def unit_quaternion(q: Any) -> np.ndarray | None:
+    """q (w, x, y, z) normalised, or None unless it is finite with a norm near 1 (a rotation)."""
+    if q is None:
+        return None
+    a = np.asarray(q, dtype=float)
+    if a.shape != (4,) or not np.all(np.isfinite(a)):
+        return None
+    n = float(np.linalg.norm(a))
+    if abs(n - 1.0) > 0.05:
+        return None
+    return a / n
+
+
 def yaw_of(q: np.ndarray) -> float:
     w, x, y, z = q
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

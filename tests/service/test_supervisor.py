@@ -204,6 +204,7 @@ def _trigger(kw, limits=None, mode=Mode.OFFBOARD):
         ({"pos_valid": False}, "estimate_invalid", "land"),
         ({"pos_age_s": 0.31}, "position_stale", "hold"),
         ({"att_age_s": 0.5}, "attitude_stale", "hold"),
+        ({"att_valid": False}, "attitude_invalid", "hold"),
         ({"reset_jump_m": 5.0}, "reset_jump", "hold"),
         ({"output_finite": False}, "controller_output_nonfinite", "hold"),
         ({"setpoint_overdue_s": 0.01}, "setpoint_expired", "hold"),

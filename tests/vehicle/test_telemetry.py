@@ -83,3 +83,11 @@ def test_vehicle_param_warnings():
     assert "px4_offboard_loss_action_not_hold" in w and w["px4_offboard_loss_action_not_hold"]["action"] == "Position"
     assert "profile_hover_thrust_far_from_vehicle" in w
     assert check_vehicle_params({"COM_OBL_RC_ACT": 5, "MPC_THR_HOVER": 0.5}, 0.5) == []
+
+
+def test_unit_quaternion():
+    assert np.allclose(tm.unit_quaternion([1.0, 0, 0, 0]), (1, 0, 0, 0))
+    assert np.allclose(tm.unit_quaternion([1.02, 0, 0, 0]), (1, 0, 0, 0))  # renormalised
+    assert tm.unit_quaternion([1.3, 0, 0, 0]) is None
+    assert tm.unit_quaternion([math.nan, 0, 0, 1]) is None
+    assert tm.unit_quaternion(None) is None and tm.unit_quaternion([1, 0, 0]) is None
