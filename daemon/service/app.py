@@ -25,6 +25,7 @@ from daemon import commands as C
 from daemon import sdnotify
 from daemon.config import Config, ConfigError, load_config
 from daemon.control.controller import PositionController
+from daemon.flightlog.recorder import TickTiming, from_log_config
 from daemon.control.types import (
     ControlInput,
     ControlOutput,
@@ -130,6 +131,7 @@ class App:
         self.param_warnings: list[dict[str, Any]] = []
         self.rc_map = rc_map_from_config(cfg, {})
         self.exit_code = 0
+        self.recorder = from_log_config(cfg.log)  # ULog per engaged flight (None: off)
 
     # ------------------------------------------------------------------ lifecycle
     async def run(self) -> int:
@@ -185,6 +187,8 @@ class App:
             await asyncio.wait_for(self.vehicle.close(), 0.5)
         except asyncio.TimeoutError:
             pass
+        if self.recorder is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self.recorder.close, 0.5)
         log.info("offboardd_stopped", took_s=round(time.monotonic() - t0, 3))
 
     def _spawn(self, coro: Any, name: str) -> asyncio.Task:
@@ -258,12 +262,19 @@ class App:
             if fresh:
                 dt = control_dt(state.t_s, self._t_ctrl, self.clock.period_s)
                 self._t_ctrl = state.t_s
+                inputs = self._control_input(now, state)
+                t_c = time.monotonic()
                 try:
-                    out = self.controller.update(state, self._control_input(now, state), dt)
+                    out = self.controller.update(state, inputs, dt)
                 except Exception as e:
                     log.exception("controller_failed", error=repr(e))
                     self._apply(S.step(self.sv, S.ControllerFault("controller_exception", repr(e)), now), now)
                     out = None
+                if self.recorder is not None:
+                    self.recorder.record_tick(now, state, inputs, dt, out, TickTiming(
+                        jitter_s=self.clock.jitter_s[-1] if self.clock.jitter_s else math.nan, state_age_s=snap.odom_age_s,
+                        compute_s=time.monotonic() - t_c, pos_arrival_s=now - snap.odom_age_s, att_arrival_s=now - snap.att_age_s,
+                        overruns=self.clock.overruns), vehicle_mode=snap.flight_mode)
                 self._out_fresh = out
                 self.clock.state_age_s.append(snap.odom_age_s)
                 self.computed += 1
@@ -398,10 +409,14 @@ class App:
 
     # ------------------------------------------------------------------ supervisor actions
     def _apply(self, st: S.Step, now: float) -> None:
+        was_commanding = self.sv.commanding
         self.sv = st.sv
+        rec = self.recorder
         for a in st.actions:
             if isinstance(a, S.Log):
                 getattr(log, a.level)(a.event, **a.fields)
+                if rec is not None:
+                    rec.event(a.event, now, **a.fields)
             elif isinstance(a, S.ResetController):
                 self._restart_controller(a.reason)
             elif isinstance(a, S.SetMode):
@@ -413,6 +428,12 @@ class App:
             elif isinstance(a, S.CommandFallback):
                 self._commanding_flag = self.sv.commanding
                 self._spawn(self._do_fallback(a.kind, a.reason), f"fallback-{a.kind}")
+        if rec is not None and self.sv.commanding != was_commanding:
+            if self.sv.commanding:  # a flight for us begins: one log file per engagement
+                rec.start_flight(self.controller.params, {"profile": self.profile, "url": self.cfg.connection.url,
+                                                          "mode": self.sv.mode.name if self.sv.mode else ""}, self.controller)
+            else:
+                rec.end_flight()
 
     def _in_air(self) -> bool:
         snap, out = self.last_snap, self.last_out
@@ -426,19 +447,24 @@ class App:
         engaged in flight would spool down as if before a takeoff and drop the vehicle."""
         self._t_ctrl = None
         self._out_fresh = None
+        now = time.monotonic()
         if not self._in_air() or reason == "arming_edge":
             self.controller.reset()
+            if self.recorder is not None:
+                self.recorder.controller_reset(now)
             return
         restart = getattr(self.controller, "restart_in_air", None)
         if callable(restart):
             restart()
-            return
-        # Until the law has an API for it: the same effect through its documented parts
-        # (PositionControl.reset_integral) and its mode-entry rule (a mode change holds here).
-        c: Any = self.controller
-        c._pc.reset_integral()
-        c._mode = None
-        c._vel_prev = None
+        else:
+            # Until the law has an API for it: the same effect through its documented parts
+            # (PositionControl.reset_integral) and its mode-entry rule (a mode change holds here).
+            c: Any = self.controller
+            c._pc.reset_integral()
+            c._mode = None
+            c._vel_prev = None
+        if self.recorder is not None:
+            self.recorder.controller_state(now, self.controller)
 
     def _on_set_mode(self, a: S.SetMode) -> None:
         # Bumpless: the new mode starts from where the vehicle is now (position hold / centred
@@ -551,6 +577,8 @@ class App:
             self.clock.set_rate(new.control.rate_hz, time.monotonic())
         self.profile = profile
         self.controller.set_params(params)
+        if self.recorder is not None:
+            self.recorder.params_changed(time.monotonic(), params)
         self.cfg = new
         self.sv = replace(self.sv, limits=limits_from_config(new))
         self.watchdog.stall_s = new.failsafe.loop_stall_s
@@ -606,6 +634,8 @@ class App:
                 return False, f"profile: unknown profile {cmd.name!r}"
             self.controller.set_params(self.cfg.params(cmd.name))
             self.profile = cmd.name
+            if self.recorder is not None:
+                self.recorder.params_changed(time.monotonic(), self.controller.params)
             log.info("profile_changed", profile=cmd.name)
             return True, self.status()
         if isinstance(cmd, C.SticksCmd):

@@ -95,14 +95,15 @@ class Harness:
 
 
 @contextlib.asynccontextmanager
-async def daemon_with_sim(config: str = "", params: dict[str, float] | None = None) -> AsyncIterator[Harness]:
+async def daemon_with_sim(config: str = "", params: dict[str, float] | None = None, flight_log_dir: str | None = None) -> AsyncIterator[Harness]:
     sim = await asyncio.to_thread(start_sim, params=params)
     tmp = tempfile.mkdtemp(prefix="offboardd-test-")
     sock = os.path.join(tmp, "d.sock")
     app = None
     task = None
     try:
-        cfg = loads(BASE_CONFIG + config, "test.yaml").with_overrides(url=sim.mavlink_url)
+        base = BASE_CONFIG + (f"  flight_log_dir: {flight_log_dir}\n" if flight_log_dir else "")
+        cfg = loads(base + config, "test.yaml").with_overrides(url=sim.mavlink_url)
         app = App(cfg, None, socket_path=sock, env={})
         task = asyncio.create_task(app.run())
         h = Harness(app, sim, sock)

@@ -74,10 +74,10 @@ def test_takeoff_hover_goto_waypoints_velocity_expiry_land():
     asyncio.run(main())
 
 
-def test_follow_target():
+def test_follow_target(tmp_path):
     async def main():
         # the vehicle's offboard-loss action is not Hold: the daemon says so at start-up
-        async with daemon_with_sim(params={"COM_OBL_RC_ACT": 0}) as h:
+        async with daemon_with_sim(params={"COM_OBL_RC_ACT": 0}, flight_log_dir=str(tmp_path)) as h:
             await h.until_state(lambda a: bool(a.param_warnings), 10.0)
             warns = (await h.ok("status"))["vehicle_warnings"]
             assert [w for w in warns if w["event"] == "px4_offboard_loss_action_not_hold" and w["COM_OBL_RC_ACT"] == 0], warns
@@ -108,3 +108,16 @@ def test_follow_target():
             tr = await h.wait_truth(lambda t: t["mode"] == HOLD, 3.0)
             assert not tr["crashed"]
     asyncio.run(main())
+    # the engaged flight left a ULog that reads back, and replaying the law over it reproduces
+    # what was flown (the daemon fed the law only what it logged)
+    from daemon.flightlog.reader import load_flight
+    from daemon.flightlog.replay import replay
+
+    logs = sorted(tmp_path.glob("offboardd-*.ulg"))
+    assert len(logs) == 1, logs
+    fl = load_flight(logs[0])
+    assert fl.n_ticks > 300
+    assert any(e.kind == "failsafe" and e.fields.get("reason") == "setpoint_expired" for e in fl.events)
+    res = replay(fl)
+    print("replay identical:", res.identical)
+    assert res.identical
