@@ -152,3 +152,20 @@ def test_setpoints_go_out_while_a_command_hangs():
                 await v.close()
 
     run(main())
+
+
+def test_waits_for_an_autopilot_with_backoff():
+    port = free_udp_port()
+
+    async def main():
+        v = Vehicle(LinkConfig(url=f"udpin://127.0.0.1:{port}", system_timeout_s=0.5, retry_backoff_max_s=1.0))
+        await v.start()
+        try:
+            await asyncio.sleep(1.5)  # nobody there: several waits, no crash, not connected
+            assert not v.connected and v.snapshot().odom is None
+            with FakePx4(port, armed=False) as _px4:
+                assert await _until(lambda: v.connected and v.snapshot().odom is not None, timeout_s=10.0)
+        finally:
+            await v.close()
+
+    run(main())
