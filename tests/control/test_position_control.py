@@ -104,9 +104,12 @@ def test_vertical_conditional_anti_windup():
 
 def test_vertical_integrator_clamped_to_g():
     pc = PositionControl(0.5)
-    for _ in range(20000):
-        vc(pc, (0.0, 0.0, -0.2), vel=(0.0, 0.0, 0.0), dt=0.04)  # small error, never saturating
-    assert abs(pc.vel_int[2]) <= G + 1e-9
+    # a downward feed-forward keeps the output unsaturated while the integral grows upwards:
+    # only the +/- g limit stops it (the anti-windup would only at about -24 m/s^2)
+    for _ in range(5000):
+        res = vc(pc, (0.0, 0.0, -0.2), acc_ff=(NAN, NAN, 15.0), dt=0.04)
+    assert pc.vel_int[2] == pytest.approx(-G)
+    assert -P.thr_max < res.thr_sp[2] < -P.thr_min
 
 
 def test_horizontal_tracking_anti_windup():

@@ -128,7 +128,10 @@ def test_uncontrolled_axis_takes_current_position_so_hold_engages_there():
 
 def test_altitude_hold_engages_when_throttle_centred():
     c = airborne()
-    out = run(c, state(pos=(0, 0, -12.0), vel=(0, 0, -1.0)), sticks(Mode.ALTCTL, throttle=0.9), 20)
+    out = run(c, state(pos=(0, 0, -10.0)), sticks(Mode.ALTCTL), 5)
+    assert out.pos_sp_ned[2] == pytest.approx(-10.0)  # held at -10
+    for z in np.linspace(-10.0, -12.0, 20):  # climb with the throttle
+        out = c.update(state(pos=(0, 0, z), vel=(0, 0, -1.0)), sticks(Mode.ALTCTL, throttle=0.9), DT)
     assert math.isnan(out.pos_sp_ned[2]) and out.vel_sp_ned[2] < 0
     out = run(c, state(pos=(0, 0, -12.0), vel=(0, 0, -0.2)), sticks(Mode.ALTCTL), 1)
     assert out.pos_sp_ned[2] == pytest.approx(-12.0)  # held where the climb stopped
@@ -316,6 +319,8 @@ def test_takeoff_spoolup_idle_then_smooth_ramp():
     thr = np.array([o.thrust for o in ramp])
     assert np.max(np.abs(np.diff(thr))) < 0.02  # thrust grows smoothly, no step
     assert thr[0] < 0.05 and thr[-1] > p.hover_thrust
+    # the ramp, not just the acceleration limit, sets the pace: still below hover at 40 %
+    assert thr[: int(0.4 * p.tko_ramp_t_s / DT)].max() < p.hover_thrust
     assert max(tilt_of(o.q_ned_frd) for o in ramp[:-10]) <= p.tilt_max_lnd_rad + 1e-9
 
 
@@ -469,3 +474,71 @@ def test_deterministic():
     a, b = seq(), seq()
     for x, y in zip(a, b):
         assert np.array_equal(x.q_ned_frd, y.q_ned_frd) and x.thrust == y.thrust
+
+
+# --- 2. AUTO and OFFBOARD setpoint sources --------------------------------------------------
+def test_auto_waypoints_advance_within_acceptance_radius_at_cruise_speed():
+    from daemon.control.types import Waypoints
+    c = airborne(replace(FAST, acc_hor_max=50.0))
+    wps = Waypoints(((10.0, 0.0, -10.0, NAN), (10.0, 10.0, -10.0, 1.0)), cruise_speed_m_s=2.0, acceptance_radius_m=0.5)
+    inp = ControlInput(Mode.AUTO, auto=wps)
+    out = run(c, state(), inp, 20)
+    assert out.pos_sp_ned == pytest.approx([10.0, 0.0, -10.0]) and not out.auto_done
+    assert np.hypot(*out.vel_sp_ned[:2]) == pytest.approx(2.0)  # cruise speed, not MPC_XY_VEL_MAX
+    out = c.update(state(pos=(9.7, 0.0, -10.0)), inp, DT)  # inside the radius: next point
+    assert out.pos_sp_ned == pytest.approx([10.0, 10.0, -10.0]) and not out.auto_done
+    assert out.yaw_rad == pytest.approx(1.0)
+    out = c.update(state(pos=(10.0, 9.8, -10.0)), inp, DT)
+    assert out.auto_done
+
+
+def test_auto_takeoff_relative_to_start_and_land_done_when_landed():
+    from daemon.control.types import Land, Takeoff
+    c = airborne(st=state(pos=(1.0, 2.0, -3.0)))
+    out = c.update(state(pos=(1.0, 2.0, -3.0)), ControlInput(Mode.AUTO, auto=Takeoff(4.0)), DT)
+    assert out.pos_sp_ned == pytest.approx([1.0, 2.0, -7.0]) and not out.auto_done
+    out = c.update(state(pos=(1.0, 2.0, -6.8)), ControlInput(Mode.AUTO, auto=Takeoff(4.0)), DT)
+    assert out.auto_done
+    out = run(c, state(pos=(1.0, 2.0, -6.8), vel=(0, 0, 0.7)), ControlInput(Mode.AUTO, auto=Land()), 300)
+    assert out.vel_sp_ned[2] == pytest.approx(FAST.land_speed) and not out.auto_done
+    assert out.pos_sp_ned[:2] == pytest.approx([1.0, 2.0])
+
+
+def test_auto_follow_position_and_velocity_feed_forward():
+    from daemon.control.types import Follow
+    c = airborne(replace(FAST, acc_hor_max=50.0))
+    f = Follow(np.array([5.0, 0.0, -10.0]), np.array([1.0, 0.5, 0.0]), np.array([-2.0, 0.0, -1.0]))
+    out = run(c, state(pos=(3.0, 0.0, -11.0), vel=(1.0, 0.5, 0.0)), ControlInput(Mode.AUTO, auto=f), 30)
+    assert out.pos_sp_ned == pytest.approx([3.0, 0.0, -11.0])
+    assert out.vel_sp_ned == pytest.approx([1.0, 0.5, 0.0])  # on target: only the target's velocity
+    assert not out.auto_done
+
+
+def test_offboard_yaw_and_yaw_rate():
+    c = airborne()
+    out = c.update(state(), ofb(pos=(0.0, 0.0, -10.0), yaw=2.0), DT)
+    assert out.yaw_rad == pytest.approx(2.0)
+    out = c.update(state(yaw=2.0), ofb(pos=(0.0, 0.0, -10.0)), DT)  # NaN: hold the last heading
+    assert out.yaw_rad == pytest.approx(2.0)
+    out = c.update(state(yaw=2.0), ofb(pos=(0.0, 0.0, -10.0), yaw_rate=0.5), DT)
+    assert out.yaw_rad == pytest.approx(2.0 + 0.5 * DT) and out.yaw_rate_sp_rad_s == 0.5
+
+
+def test_posctl_landed_idles_until_throttle_up():
+    """Seed: "manual and landed: stop" -> today's takeoff state: idle until a climb request."""
+    c = PositionController(FAST)
+    ground = state(pos=(0.0, 0.0, 0.0))
+    out = run(c, ground, sticks(Mode.POSCTL, pitch=0.5), 200)
+    assert out.landed and out.takeoff_state == "ready_for_takeoff"
+    assert out.thrust < 0.01 and tilt_of(out.q_ned_frd) < 1e-9
+    out = c.update(ground, sticks(Mode.POSCTL, throttle=1.0), DT)
+    assert out.takeoff_state == "flight" and out.thrust > 0.01
+
+
+def test_yaw_follows_the_vehicle_while_on_the_ground():
+    """Seed: "do not move yaw while sitting on the ground" -- the setpoint is the heading."""
+    c = PositionController(FAST)
+    out = run(c, state(pos=(0.0, 0.0, 0.0), yaw=0.2), sticks(Mode.POSCTL, yaw=1.0), 50)
+    assert out.landed and out.yaw_rad == pytest.approx(0.2)
+    out = c.update(state(pos=(0.0, 0.0, 0.0), yaw=0.9), sticks(Mode.POSCTL), DT)
+    assert out.yaw_rad == pytest.approx(0.9)  # turned by hand: no yaw command on takeoff
