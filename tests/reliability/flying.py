@@ -38,11 +38,17 @@ class Flying:
         s.settimeout(timeout_s)
         try:
             s.connect(self.sock)
-            s.sendall(line)
-            s.shutdown(socket.SHUT_WR)
+            try:
+                s.sendall(line)
+                s.shutdown(socket.SHUT_WR)
+            except (BrokenPipeError, ConnectionResetError):
+                pass  # refused and closed before we finished (too many clients): read the reason
             buf = b""
             while b"\n" not in buf:
-                chunk = s.recv(65536)
+                try:
+                    chunk = s.recv(65536)
+                except ConnectionResetError:
+                    break
                 if not chunk:
                     break
                 buf += chunk

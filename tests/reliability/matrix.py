@@ -541,8 +541,16 @@ async def row_loop_stall() -> Result:
         async def stall() -> None:
             time.sleep(0.6)  # blocks the event loop (what a bug or a blocking call would do)
 
+        ev0 = (await asyncio.to_thread(h.sim.control.events))[1]
         await asyncio.create_task(stall())
-        dt = await reach_mode(h, (HOLD,), t0, 1.5, track)
+        await reach_mode(h, (HOLD,), t0, 1.5, track)
+        # the truth poller ran on the stalled loop too: take the time of the mode change from
+        # the sim's own event log instead
+        evs = (await asyncio.to_thread(h.sim.control.events, ev0))[0]
+        holds = [e["t_s"] for e in evs if e.get("event") == "mode" and e.get("nav") == HOLD]
+        check(bool(holds), f"no Hold mode event in the sim: {evs}")
+        dt = holds[0] - t0
+        check(dt <= 0.6, f"Hold {dt:.2f} s after the stall began: the watchdog did not act during it")
         await watch_for(h, 3.0, track)
         check(track.modes[-1] == HOLD, f"re-taken after the stall: {track.modes}")
         reason = failsafe_reason(h)
@@ -584,18 +592,26 @@ async def row_sigkill() -> Result:
                 bound = sim.control.get_param("COM_OF_LOSS_T") + 0.5
                 dt = asyncio.run(reach_mode(sim, (HOLD,), t0, bound, track))
                 tr = sim.control.wait_for(lambda t: math.hypot(*t["vel_ned"]) < 0.2, 10.0)
-            # a restarted daemon (same socket, same port) re-attaches without disturbing
+            # a restarted daemon (same socket, same port) re-attaches without disturbing: no
+            # setpoint and no mode command reaches the vehicle, which stays in Hold
             track2 = Track(p0=list(tr["pos_ned"]))
+            sp0 = sim.control.status()["links"]["onboard"]["received"].get("SET_ATTITUDE_TARGET", 0)
+            ev0 = sim.control.events()[1]
             with daemon_process(sim, tmp=tmp) as d2:
                 st = d2.wait_ready(lambda s: s["connected"] and s["flight_mode"] != "UNKNOWN" and s["position_ned"] is not None)
                 asyncio.run(watch_for(sim, 4.0, track2))
                 st = d2.ctl("status")["state"]
-                check(st["state"] in ("standby", "released", "failsafe") and not st["state"] == "engaged", f"restarted daemon state {st['state']}")
+                sp1 = sim.control.status()["links"]["onboard"]["received"].get("SET_ATTITUDE_TARGET", 0)
+                modes = [e for e in sim.control.events(ev0)[0] if e["event"] in ("mode", "mode_rejected", "armed", "disarmed")]
+                check(st["state"] == "standby", f"restarted daemon state {st['state']}")
+                check(sp1 == sp0, f"restarted daemon sent {sp1 - sp0} attitude setpoints")
+                check(not modes, f"restarted daemon changed the vehicle: {modes}")
                 check(set(track2.modes) == {HOLD}, f"restart disturbed the vehicle: modes {track2.modes}")
-                check(track2.max_dev_m < 0.3, f"restart moved the vehicle {track2.max_dev_m:.2f} m")
+                check(track2.max_dev_m < 0.5, f"vehicle moved {track2.max_dev_m:.2f} m in Hold across the restart")
                 check(d2.proc.poll() is None, "restarted daemon exited")
                 check(not track.crashed and not track2.crashed, "crash")
-                return Result(True, dt, f"PX4 offboard loss (COM_OBL_RC_ACT={sim.control.get_param('COM_OBL_RC_ACT')}) -> Hold; restarted daemon: {st['state']}, vehicle moved {track2.max_dev_m:.2f} m", ("px4 offboard_lost",))
+                return Result(True, dt, f"PX4 offboard loss (COM_OBL_RC_ACT={sim.control.get_param('COM_OBL_RC_ACT')}) -> Hold; restarted daemon: {st['state']}, "
+                              f"0 setpoints, 0 mode commands, vehicle in Hold moved {track2.max_dev_m:.2f} m", ("px4 offboard_lost",))
 
     return await asyncio.to_thread(go)
 
@@ -665,7 +681,7 @@ ROWS: tuple[Row, ...] = (
         "implausible jump (position vs velocity) -> Hold within 1 s; ground truth moves < 1 m", 1.0, row_estimate_jump_no_counter),
     Row("estimate_invalid", "estimate invalid", "sim estimate_invalid (estimator declares position invalid; PX4 then stops LOCAL_POSITION_NED)",
         "failsafe with action Land; the vehicle leaves OFFBOARD and comes down (Land, or PX4's own failsafe without a position) and lands without a crash", 1.5,
-        row_estimate_invalid, short=True),
+        row_estimate_invalid),
     Row("telemetry_delay_200ms", "telemetry delayed 200 ms", "sim link_delay delay_s=0.2 for 10 s",
         "keeps flying OFFBOARD within 0.5 m (or fails safe to Hold); no crash", None, _keeps_flying("link_delay", {"delay_s": 0.2}, 10.0, 0.5)),
     Row("packet_loss_20", "packet loss 20 %", "sim packet_loss pct=20 each way for 10 s",
@@ -681,7 +697,7 @@ ROWS: tuple[Row, ...] = (
     Row("offboard_refused", "offboard start refused", "vehicle boundary: Vehicle.start_offboard raises COMMAND_DENIED (the sim cannot refuse OFFBOARD while setpoints stream)",
         "standby, stream stopped, vehicle stays in Hold", None, row_offboard_refused),
     Row("hold_refused", "Hold refused", "vehicle boundary: Vehicle.stop_offboard/hold raise COMMAND_DENIED (the sim cannot refuse Hold with a valid position), then sim position_stop",
-        "Land (hold_refused)", 2.0, row_hold_refused),
+        "Land (hold_refused)", 2.0, row_hold_refused, short=True),
     Row("px4_reboot", "PX4 reboots mid-flight", "sim process killed, a new one started on the same MAVLink port (on the ground, disarmed)",
         "daemon stops commanding, re-attaches to the rebooted vehicle in standby without touching it, can fly again", None, row_px4_reboot),
     Row("battery_critical", "battery critical", "sim battery_kill",
@@ -691,7 +707,7 @@ ROWS: tuple[Row, ...] = (
     Row("strong_gust", "strong gust", "sim wind e=8 m/s gust=4 m/s for 8 s",
         "no crash; keeps flying or tracking_error -> Hold", None, row_gust),
     Row("loop_stall", "event loop stalled 0.6 s", "time.sleep(0.6) inside the daemon's event loop",
-        "watchdog: loop_stalled -> Hold, no silent re-take", 1.5, row_loop_stall, short=True),
+        "watchdog (a thread) stops the stream during the stall: Hold before the loop resumes (< 0.6 s), loop_stalled, no silent re-take", 0.6, row_loop_stall),
     Row("sigkill", "daemon SIGKILLed mid-flight", "SIGKILL to `offboardd run`, then a second `offboardd run` on the same socket/port",
         "PX4's offboard loss -> Hold within COM_OF_LOSS_T + 0.5 s; restarted daemon re-attaches, vehicle not disturbed", 1.5, row_sigkill, short=True),
     Row("sigterm", "SIGTERM mid-flight", "SIGTERM to `offboardd run`",

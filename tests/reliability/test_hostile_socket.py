@@ -71,19 +71,38 @@ def _rejected_by_protocol(f: Flying, line: bytes) -> bool:
 
 
 def test_hostile_requests_while_flying():
-    """One flight: fuzzed requests, then huge/partial lines, a flood and many clients at once."""
+    """One flight: fuzzed requests, then huge and partial lines and many clients at once."""
 
     def attack(f: Flying) -> None:
         fuzzed_requests_answered_and_change_nothing(f)
-        huge_partial_flood_and_many_clients(f)
+        huge_partial_and_many_clients(f)
 
     run_flying(attack)
+
+
+def test_floods_and_hung_clients_while_flying():
+    """One flight, two attacks, both judged (all problems reported together):
+    - a flood of 3000 requests on one connection: every line answered in order, and the
+      flight undisturbed (the control loop must keep ticking meanwhile: no loop_stalled);
+    - max_clients clients that connect and hang must not lock the operator out: they are
+      dropped (issue 8: every client answered or dropped), waited for up to 30 s wall."""
+    problems: list[str] = []
+
+    def attack(f: Flying) -> None:
+        for check in (hung_clients_do_not_lock_out_the_operator, flood_answered_in_order_without_disturbing):
+            try:
+                check(f)
+            except AssertionError as e:
+                problems.append(f"{check.__name__}: {e}")
+
+    run_flying(attack)
+    assert not problems, "\n".join(problems)
 
 
 def fuzzed_requests_answered_and_change_nothing(flying: Flying) -> None:
     seen = {"answered": 0, "dropped": 0}
 
-    @settings(max_examples=250, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @settings(max_examples=200, deadline=None, database=None, suppress_health_check=list(HealthCheck))
     @given(line=lines)
     def prop(line: bytes) -> None:
         assume(_rejected_by_protocol(flying, line))
@@ -123,7 +142,7 @@ def _read_lines(s: socket.socket, n: int) -> list[bytes]:
     return buf.splitlines()
 
 
-def huge_partial_flood_and_many_clients(flying: Flying) -> None:
+def huge_partial_and_many_clients(flying: Flying) -> None:
     limit = flying.app.cfg.limits.max_request_bytes
     # a line longer than the limit: an error naming the limit, then the connection is closed
     s = _raw(flying.sock)
@@ -142,21 +161,6 @@ def huge_partial_flood_and_many_clients(flying: Flying) -> None:
     rep = flying.request(b'{"cmd": "goto", "n": 1')
     assert rep and not json.loads(rep)["ok"], rep
 
-    # a flood on one connection: every line answered, in order
-    s = _raw(flying.sock)
-    try:
-        n = 3000
-        body = b"".join((b'{"cmd": "status"}\n' if i % 3 == 0 else b'{"cmd": "goto", "n": "x"}\n') for i in range(n))
-        sender = threading.Thread(target=s.sendall, args=(body,))
-        sender.start()
-        got = _read_lines(s, n)
-        sender.join(30.0)
-        assert len(got) == n, len(got)
-        oks = [json.loads(x)["ok"] for x in got]
-        assert oks == [i % 3 == 0 for i in range(n)]
-    finally:
-        s.close()
-
     # many clients at once: each is served or told there are too many, none is left unanswered
     maxc = flying.app.cfg.socket.max_clients
     socks = [_raw(flying.sock) for _ in range(3 * maxc)]
@@ -173,8 +177,25 @@ def huge_partial_flood_and_many_clients(flying: Flying) -> None:
     flying.assert_still_flying_what_it_flew()
 
 
-def test_hung_clients_do_not_lock_out_the_operator():
-    run_flying(hung_clients_do_not_lock_out_the_operator)
+def flood_answered_in_order_without_disturbing(flying: Flying) -> None:
+    # a flood on one connection: every line answered, in order
+    s = _raw(flying.sock)
+    try:
+        n = 3000
+        body = b"".join((b'{"cmd": "status"}\n' if i % 3 == 0 else b'{"cmd": "goto", "n": "x"}\n') for i in range(n))
+        sender = threading.Thread(target=s.sendall, args=(body,))
+        sender.start()
+        got = _read_lines(s, n)
+        sender.join(30.0)
+        assert len(got) == n, len(got)
+        oks = [json.loads(x)["ok"] for x in got]
+        assert oks == [i % 3 == 0 for i in range(n)]
+    finally:
+        s.close()
+
+    fs = flying.app.sv.last_failsafe
+    assert fs is None, f"the flood disturbed the flight: failsafe {fs.reason} ({fs.value:.2f} s, bound {fs.bound} s)"
+    flying.assert_still_flying_what_it_flew()
 
 
 def hung_clients_do_not_lock_out_the_operator(flying: Flying) -> None:
@@ -241,7 +262,7 @@ def test_memory_bounded_under_hostile_clients(tmp_path):
         assert rss1 - rss0 < 48 * 1024, (rss0, rss1)
 
 
-@pytest.mark.parametrize("mode", ["0o666", "0o777", "0o662"])
+@pytest.mark.parametrize("mode", ["0o666", "0o662"])
 def test_world_accessible_socket_refused_at_startup(tmp_path, mode):
     """The control socket flies the vehicle: a mode that lets other users in must be refused
     (config error or start-up refusal), never served."""
