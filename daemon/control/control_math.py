@@ -45,15 +45,14 @@ def add_if_not_nan(sp: Vec3, add: Vec3) -> Vec3:
     (feed-forward + feedback only where both are finite; where the feed-forward is NaN the
     feedback alone, which may itself be NaN = axis not controlled at this level.)
     """
-    out = []
-    for s, a in zip(sp, add):
-        if not isfinite(s):
-            out.append(a)
-        elif isfinite(a):
-            out.append(s + a)
-        else:
-            out.append(s)
-    return (out[0], out[1], out[2])
+    s0, s1, s2 = sp
+    a0, a1, a2 = add
+    # unrolled on purpose: this runs several times per tick
+    return (
+        (s0 + a0 if isfinite(a0) else s0) if isfinite(s0) else a0,
+        (s1 + a1 if isfinite(a1) else s1) if isfinite(s1) else a1,
+        (s2 + a2 if isfinite(a2) else s2) if isfinite(s2) else a2,
+    )
 
 
 # --- stick shaping -------------------------------------------------------------------------
@@ -72,7 +71,8 @@ def expo(v: float, e: float) -> float:
 
 
 def expo_deadzone(v: float, e: float, dz: float) -> float:
-    return expo(deadzone(v, dz), e)
+    d = deadzone(v, dz)  # already within [-1, 1]
+    return (1.0 - e) * d + e * d * d * d
 
 
 # --- velocity limiting ---------------------------------------------------------------------

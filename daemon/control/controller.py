@@ -208,13 +208,14 @@ class PositionController:
         if mode_ok and mode is Mode.OFFBOARD and isinstance(ofb, OffboardSetpoint) and ofb.idle is True:
             return self._seed_offboard_idle(t, armed)
 
-        loop = begin_tick(mode, self._pos_hold_engaged, self._alt_hold_engaged)
         sp: Setpoint | None = None
         try:
             if not mode_ok:
                 pass
             elif flags.manual:
-                sp = self._seed_control_manual(inputs, loop, t) if sticks_valid(inputs.sticks) else None
+                if sticks_valid(inputs.sticks):
+                    loop = begin_tick(mode, self._pos_hold_engaged, self._alt_hold_engaged)
+                    sp = self._seed_control_manual(inputs, loop, t)
             elif flags.offboard:
                 sp = self._seed_control_offboard(ofb, t)
             else:
@@ -290,14 +291,13 @@ class PositionController:
                 b = 2.0 * math.pi * fc * dt
                 a = b / (1.0 + b)
             vd = self._vel_dot
-            o = []
-            for i in range(3):
-                if _isf(vel[i]) and _isf(prev[i]):
-                    raw = (vel[i] - prev[i]) / dt
-                    o.append(vd[i] + a * (raw - vd[i]))
-                else:
-                    o.append(0.0 if _isf(vel[i]) else NAN)
-            out = (o[0], o[1], o[2])
+
+            def axis(v: float, pv: float, d: float) -> float:
+                if _isf(v) and _isf(pv):
+                    return d + a * ((v - pv) / dt - d)
+                return 0.0 if _isf(v) else NAN  # restart from zero when the axis comes back
+
+            out = (axis(vel[0], prev[0], vd[0]), axis(vel[1], prev[1], vd[1]), axis(vel[2], prev[2], vd[2]))
         self._vel_prev = vel
         self._vel_dot = out
         return out

@@ -37,16 +37,19 @@ class VelocityResult(NamedTuple):
 
 def input_valid(pos_sp: Vec3, vel_sp: Vec3, acc_sp: Vec3, pos: Vec3, vel: Vec3, vel_dot: Vec3) -> bool:
     """PX4 _inputValid: every axis has some setpoint, x/y come in pairs, controlled states finite."""
-    for i in range(3):
-        ps, vs = _isf(pos_sp[i]), _isf(vel_sp[i])
-        if not (ps or vs or _isf(acc_sp[i])):
-            return False  # every axis needs some setpoint
-        if ps and not _isf(pos[i]):
-            return False  # a controlled state must be known
-        if vs and not (_isf(vel[i]) and _isf(vel_dot[i])):
-            return False
-    # x and y come in pairs
-    return _isf(pos_sp[0]) == _isf(pos_sp[1]) and _isf(vel_sp[0]) == _isf(vel_sp[1]) and _isf(acc_sp[0]) == _isf(acc_sp[1])
+    px, py, pz = _isf(pos_sp[0]), _isf(pos_sp[1]), _isf(pos_sp[2])
+    vx, vy, vz = _isf(vel_sp[0]), _isf(vel_sp[1]), _isf(vel_sp[2])
+    ax, ay, az = _isf(acc_sp[0]), _isf(acc_sp[1]), _isf(acc_sp[2])
+    if px != py or vx != vy or ax != ay:
+        return False  # x and y come in pairs
+    if not ((px or vx or ax) and (pz or vz or az)):
+        return False  # every axis needs some setpoint
+    # for each controlled state the estimate has to be valid
+    if px and not (_isf(pos[0]) and _isf(pos[1])) or pz and not _isf(pos[2]):
+        return False
+    if vx and not (_isf(vel[0]) and _isf(vel[1]) and _isf(vel_dot[0]) and _isf(vel_dot[1])):
+        return False
+    return not (vz and not (_isf(vel[2]) and _isf(vel_dot[2])))
 
 
 def position_control(
@@ -139,8 +142,8 @@ class PositionControl:
         setpoint step gives no derivative kick -- the seed's ``vel_err_d``.
         """
         vi = self.vel_int
-        e = [vel_sp[i] - vel[i] for i in range(3)]  # NaN where not controlled
-        tp = (e[0] * gains_p[0], e[1] * gains_p[1], e[2] * gains_p[2])
+        ex, ey, ez = vel_sp[0] - vel[0], vel_sp[1] - vel[1], vel_sp[2] - vel[2]  # NaN: not controlled
+        tp = (ex * gains_p[0], ey * gains_p[1], ez * gains_p[2])
         td = (-vel_dot[0] * gains_d[0], -vel_dot[1] * gains_d[1], -vel_dot[2] * gains_d[2])
         ti = (vi[0], vi[1], vi[2])  # the integral this output used (logged as term_i)
         pid = (tp[0] + ti[0] + td[0], tp[1] + ti[1] + td[1], tp[2] + ti[2] + td[2])
@@ -157,8 +160,8 @@ class PositionControl:
 
         # Vertical anti-windup: conditional integration, never into a saturated side.
         sat_z = False
-        if (thr[2] >= -thr_min_eff and e[2] >= 0.0) or (thr[2] <= -thr_max and e[2] <= 0.0):
-            e[2] = 0.0
+        if (thr[2] >= -thr_min_eff and ez >= 0.0) or (thr[2] <= -thr_max and ez <= 0.0):
+            ez = 0.0
             sat_z = True
 
         thr = thrust_priority(thr, thr_max, thr_xy_marg, tilt_max)
@@ -175,13 +178,16 @@ class PositionControl:
         sat_xy = n_sp > n_prod * (1.0 + 1e-6) + 1e-9
         lim_x, lim_y = (prod_x, prod_y) if n_sp > n_prod else (ax, ay)
         arw = 2.0 / max(gains_p[0], 1e-2)
-        e[0] -= arw * (ax - lim_x)
-        e[1] -= arw * (ay - lim_y)
+        ex -= arw * (ax - lim_x)
+        ey -= arw * (ay - lim_y)
 
         if integrate:
-            for i in range(3):
-                if _isf(e[i]):
-                    vi[i] += e[i] * gains_i[i] * dt
+            if _isf(ex):
+                vi[0] += ex * gains_i[0] * dt
+            if _isf(ey):
+                vi[1] += ey * gains_i[1] * dt
+            if _isf(ez):
+                vi[2] += ez * gains_i[2] * dt
             vi[2] = clamp(vi[2], -G, G)
 
         return VelocityResult(acc, thr, nan_to_zero(tp), ti, nan_to_zero(td), sat_xy, sat_z)

@@ -20,7 +20,7 @@ ROOT = HERE.parent.parent
 
 # Source mutations: (module, old text, new text) -- the step's line(s) removed or broken.
 SOURCE = {
-    "vertical_aw": ("daemon.control.position_control", "            e[2] = 0.0\n            sat_z = True", "            sat_z = True"),
+    "vertical_aw": ("daemon.control.position_control", "            ez = 0.0\n            sat_z = True", "            sat_z = True"),
     "tracking_aw": ("daemon.control.position_control", "arw = 2.0 / max(gains_p[0], 1e-2)", "arw = 0.0"),
     "int_clamp": ("daemon.control.position_control", "vi[2] = clamp(vi[2], -G, G)", "pass"),
     "track_pos_xy": ("daemon.control.controller", "self._pos_sp[0], self._pos_sp[1] = pos[0], pos[1]  # seed: _pos_sp = _pos", "pass"),
@@ -84,7 +84,7 @@ def _patch(m: str) -> None:  # noqa: C901 -- one branch per mutant, on purpose
     elif m == "hold":
         C.hold_engaged = lambda engaged, centred, speed, hold_max: False
     elif m == "deadzone":
-        S.expo_deadzone = lambda v, e, dz: S.expo(v, e)
+        S.expo_deadzone = lambda v, e, dz: S.expo(v, e)  # no dead zone
     elif m == "expo":
         S.expo_deadzone = lambda v, e, dz: S.deadzone(v, dz)
     elif m == "acclim":
