@@ -159,12 +159,17 @@ def stop_daemon(d: Any, timeout_s: float = 15.0) -> int | None:
 def write_section(name: str, body: str) -> None:
     """Replace (or append) the section between ``<!-- bench:NAME -->`` markers."""
     os.makedirs(os.path.dirname(DOCS), exist_ok=True)
-    text = open(DOCS).read() if os.path.exists(DOCS) else "# Benchmarks\n"
+    text = open(DOCS).read() if os.path.exists(DOCS) else ""
     begin, end = f"<!-- bench:{name} begin -->", f"<!-- bench:{name} end -->"
     block = f"{begin}\n{body.rstrip()}\n{end}"
     pat = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
     if pat.search(text):
         text = pat.sub(lambda _m: block, text)
+    elif name == "header":  # the header goes first
+        rest = text.lstrip()
+        if rest.startswith("# Benchmarks\n"):
+            rest = rest[len("# Benchmarks\n"):].lstrip()
+        text = block + "\n\n" + rest
     else:
         text = text.rstrip() + "\n\n" + block + "\n"
     with open(DOCS, "w") as f:

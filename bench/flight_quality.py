@@ -1,0 +1,569 @@
+"""Flight quality: offboardd vs the vehicle's own position controller, same trajectories, same run.
+
+    /work/venv/bin/python bench/flight_quality.py --quick [--write-docs]     (~10 min)
+    /work/venv/bin/python bench/flight_quality.py [--models sihsim_quadx,x500] [--seeds 0,1,2] [--write-docs]
+
+For each model (daemon profile: sihsim_quadx -> sim, x500 -> sim_x500) and seed, two fresh
+simulated vehicles (bench/simtap.py: ``offboardd sim`` plus a payload hook) fly the same
+programme, one after the other:
+
+- offboardd: ``offboardd run`` as its own process (attitude + thrust offboard); the trajectory is
+  streamed at 50 Hz as ``follow`` commands (target position + velocity, no offset) over its
+  control socket, from one persistent connection.
+- px4: the sim's own PX4-like position controller; the same trajectory streamed at 50 Hz as
+  SET_POSITION_TARGET_LOCAL_NED (position + velocity, yaw held) in OFFBOARD from pymavlink.
+
+Programme (sim time; after take-off to 2.5 m and 5 s at the start point P0):
+hover (30 s; quick 10), 5 m north step (10 s), 3 m climb step (10 s), back to P0, a 3 m circle
+at 2 m/s (2 laps; quick 1), a figure eight (A = 3 m, peak 2.1 m/s; 2 cycles; quick 1), hover in
+5 m/s wind from the south with 2 m/s gusts (20 s; quick 10), +20 % mass in hover (15 s), and the
+failsafe hand-over (offboardd: the vehicle stops sending position, the daemon hands over to
+Hold; px4: the setpoint stream stops, PX4's offboard-loss action is Hold), 8 s.
+
+Every figure against the ground truth and against the vehicle's own estimate (truth["estimate"]).
+Circle/eight errors are taken after the speed ramp (3 s) plus 1 s. Step figures on the step
+axis: rise 10-90 %, overshoot, 2 % settling (nan: not settled in the window). Payload: altitude
+dip, recovery (back within 0.1 m for good), hover-thrust estimate error 5 s after the change
+(offboardd: the law's estimate from status; px4: the sim PX4's MPC_USE_HTE estimate).
+A PNG per scenario in docs/bench/ (first seed of each model). Last line ``flight_quality ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import socket
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from bench import benchlib as B  # noqa: E402
+from bench.simtap import start_simtap  # noqa: E402
+
+PROFILE = {"sihsim_quadx": "sim", "x500": "sim_x500"}
+SIM_PARAMS = {"COM_OBL_RC_ACT": 5}
+TAKEOFF_ALT_M = 2.5
+SEND_HZ = 50.0
+DAEMON_EXTRA = "failsafe:\n  tracking_error_max_m: 50.0\n"  # a 5 m step is a step, not a fault
+Vec = tuple[float, float, float]
+
+
+# ------------------------------------------------------------------ drivers
+class OffboarddDriver:
+    name = "offboardd"
+
+    def __init__(self, sim: Any, d: Any) -> None:
+        self.sim, self.d = sim, d
+        self.s: Any = None
+        self.f: Any = None
+        self.last: dict[str, Any] = {}
+        self.streaming = True
+
+    def req(self, cmd: str, **kw: Any) -> dict[str, Any]:
+        if self.s is None:  # one persistent connection, opened once the socket exists
+            self.s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            self.s.settimeout(10.0)
+            self.s.connect(self.d.sock)
+            self.f = self.s.makefile("rb")
+        self.s.sendall((json.dumps({"cmd": cmd, **kw}) + "\n").encode())
+        rep = json.loads(self.f.readline())
+        if rep.get("ok"):
+            self.last = rep["state"]
+        return rep
+
+    def takeoff(self) -> None:
+        self.d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 60.0)
+        rep = self.req("takeoff", alt_m=TAKEOFF_ALT_M)
+        if not rep.get("ok"):
+            raise RuntimeError(f"takeoff refused: {rep}")
+        self.d.wait_ready(lambda s: s["state"] == "engaged", 60.0)
+
+    def send(self, pos: Vec, vel: Vec) -> None:
+        if self.streaming:
+            rep = self.req("follow", n=pos[0], e=pos[1], d=pos[2], vn=vel[0], ve=vel[1], vd=vel[2])
+            if not rep.get("ok"):
+                raise RuntimeError(f"follow refused: {rep}")
+
+    def hover_thrust_estimate(self) -> float:
+        rep = self.req("status")
+        v = rep.get("state", {}).get("hover_thrust")
+        return float(v) if v is not None else math.nan
+
+    def trigger_failsafe(self) -> None:
+        self.streaming = False
+        self.sim.control.inject("position_stop", on=True)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError, AttributeError):
+            self.f.close()
+            self.s.close()
+
+
+class Px4Driver:
+    """A small companion script: pymavlink, SET_POSITION_TARGET_LOCAL_NED in OFFBOARD."""
+
+    name = "px4"
+
+    def __init__(self, sim: Any) -> None:
+        from pymavlink import mavutil
+
+        self.sim = sim
+        self.mavutil = mavutil
+        self.m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{sim.mavlink_port}", source_system=245, source_component=191)
+        self._stop = threading.Event()
+        self.streaming = True
+        self.yaw = 0.0
+        self.m.recv_match(type="HEARTBEAT", blocking=True, timeout=20)  # learn the vehicle's address
+        self._rx = threading.Thread(target=self._drain, daemon=True, name="px4driver-rx")
+        self._rx.start()
+
+    def _drain(self) -> None:
+        last_hb = 0.0
+        while not self._stop.is_set():
+            with contextlib.suppress(Exception):
+                self.m.recv_match(blocking=True, timeout=0.05)
+            if time.monotonic() - last_hb > 1.0:
+                last_hb = time.monotonic()
+                with contextlib.suppress(Exception):
+                    self.m.mav.heartbeat_send(18, 8, 0, 0, 4)  # MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID
+
+    def _cmd(self, command: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.m.mav.command_long_send(1, 1, command, 0, *p)
+
+    def takeoff(self) -> None:
+        c = self.sim.control
+        c.wait_for(lambda t: t["home_ned"] is not None, 20.0)
+        for _ in range(5):
+            self._cmd(400, 1.0)  # arm
+            try:
+                c.wait_for(lambda t: t["armed"], 2.0)
+                break
+            except Exception:
+                continue
+        self._cmd(22)  # NAV_TAKEOFF (MIS_TAKEOFF_ALT 2.5 m)
+        c.wait_for(lambda t: t["mode"] == "AUTO_LOITER" and abs(t["vel_ned"][2]) < 0.2 and t["time_in_air_s"] > 2.0, 40.0)
+        tr = c.truth()
+        e = tr["estimate"]
+        q = e["q_ned_frd"]
+        self.yaw = math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+        p = tuple(e["pos_ned"])
+        t_end = time.monotonic() + 1.2  # PX4 wants the stream before OFFBOARD
+        while time.monotonic() < t_end:
+            self.send(p, (0.0, 0.0, 0.0))
+            time.sleep(1.0 / SEND_HZ)
+        for _ in range(5):
+            self._cmd(176, 1.0, 6.0, 0.0)  # DO_SET_MODE custom main OFFBOARD
+            self.send(p, (0.0, 0.0, 0.0))
+            time.sleep(0.1)
+            if c.truth()["mode"] == "OFFBOARD":
+                break
+        else:
+            raise RuntimeError("px4 baseline: OFFBOARD not entered")
+
+    def send(self, pos: Vec, vel: Vec) -> None:
+        if self.streaming:
+            mask = 0x1C0 | 0x800  # acceleration and yaw rate ignored
+            self.m.mav.set_position_target_local_ned_send(0, 1, 1, 1, mask, pos[0], pos[1], pos[2], vel[0], vel[1], vel[2],
+                                                          0.0, 0.0, 0.0, self.yaw, 0.0)
+
+    def hover_thrust_estimate(self) -> float:
+        return float(self.sim.control.request("bench_hover")["px4_hte"])
+
+    def trigger_failsafe(self) -> None:
+        self.streaming = False  # the companion dies: PX4's offboard loss (COM_OF_LOSS_T) -> Hold
+
+    def close(self) -> None:
+        self._stop.set()
+        self._rx.join(1.0)
+        with contextlib.suppress(Exception):
+            self.m.close()
+
+
+# ------------------------------------------------------------------ trajectories
+def ramped_phase(t: float, omega: float, ramp_s: float) -> tuple[float, float]:
+    """Phase and phase rate with the rate ramped linearly from 0 over ramp_s."""
+    if t < ramp_s:
+        return 0.5 * omega * t * t / ramp_s, omega * t / ramp_s
+    return 0.5 * omega * ramp_s + omega * (t - ramp_s), omega
+
+
+def circle(p0: Vec, radius: float, speed: float, ramp_s: float) -> Callable[[float], tuple[Vec, Vec]]:
+    w = speed / radius
+    c = (p0[0] - radius, p0[1], p0[2])  # starts at p0, heading east
+
+    def f(t: float) -> tuple[Vec, Vec]:
+        ph, dph = ramped_phase(t, w, ramp_s)
+        return ((c[0] + radius * math.cos(ph), c[1] + radius * math.sin(ph), c[2]),
+                (-radius * math.sin(ph) * dph, radius * math.cos(ph) * dph, 0.0))
+    return f
+
+
+def eight(p0: Vec, a: float, omega: float, ramp_s: float) -> Callable[[float], tuple[Vec, Vec]]:
+    def f(t: float) -> tuple[Vec, Vec]:
+        ph, dph = ramped_phase(t, omega, ramp_s)
+        return ((p0[0] + a * math.sin(ph), p0[1] + 0.5 * a * math.sin(2 * ph), p0[2]),
+                (a * math.cos(ph) * dph, a * math.cos(2 * ph) * dph, 0.0))
+    return f
+
+
+def still(p: Vec) -> Callable[[float], tuple[Vec, Vec]]:
+    return lambda t: (p, (0.0, 0.0, 0.0))
+
+
+# ------------------------------------------------------------------ flying
+class Flight:
+    def __init__(self, sim: Any, drv: Any) -> None:
+        self.sim, self.drv = sim, drv
+        self.rows: list[dict[str, Any]] = []
+        self.marks: dict[str, float] = {}
+
+    def fly(self, tag: str, seconds: float, traj: Callable[[float], tuple[Vec, Vec]],
+            at: Callable[[float, "Flight"], None] | None = None) -> None:
+        """Stream traj (a function of sim time since the start of this segment) for `seconds` of
+        sim time; record truth, estimate and setpoint. `at(t)` is called each cycle (events)."""
+        c = self.sim.control
+        tr = c.truth()
+        t0 = tr["t_s"]
+        self.marks[tag] = t0
+        period = 1.0 / SEND_HZ
+        nxt = time.monotonic()
+        wall_end = time.monotonic() + 3 * seconds + 20
+        while True:
+            t = tr["t_s"] - t0
+            if t >= seconds or time.monotonic() > wall_end:
+                break
+            pos, vel = traj(t)
+            if at is not None:
+                at(t, self)
+            self.drv.send(pos, vel)
+            self.rows.append({"tag": tag, "t": t, "t_s": tr["t_s"], "sp": pos, "sp_vel": vel, "pos": tr["pos_ned"],
+                              "est": tr["estimate"]["pos_ned"], "mode": tr["mode"], "crashed": tr["crashed"]})
+            nxt += period
+            time.sleep(max(0.0, nxt - time.monotonic()))
+            tr = c.truth()
+
+    def seg(self, tag: str) -> list[dict[str, Any]]:
+        return [r for r in self.rows if r["tag"] == tag]
+
+
+def programme(sim: Any, drv: Any, quick: bool) -> tuple[Flight, dict[str, float]]:
+    c = sim.control
+    ground_d = c.truth()["pos_ned"][2]
+    drv.takeoff()
+    c.wait_for(lambda t: t["pos_ned"][2] < ground_d - (TAKEOFF_ALT_M - 0.3) and abs(t["vel_ned"][2]) < 0.2, 40.0)
+    tr = c.truth()
+    e = tr["estimate"]["pos_ned"]
+    home_d = tr["home_ned"][2] if tr["home_ned"] else 0.0
+    p0: Vec = (round(e[0], 1), round(e[1], 1), round(home_d - TAKEOFF_ALT_M, 1))
+    fl = Flight(sim, drv)
+    extra: dict[str, float] = {}
+    fl.fly("settle", 5.0, still(p0))
+    fl.fly("hover", 10.0 if quick else 30.0, still(p0))
+    p1: Vec = (p0[0] + 5.0, p0[1], p0[2])
+    fl.fly("step_h", 10.0, still(p1))
+    p2: Vec = (p1[0], p1[1], p1[2] - 3.0)
+    fl.fly("step_v", 10.0, still(p2))
+    fl.fly("back", 8.0, still(p0))
+    laps = 1 if quick else 2
+    fl.fly("circle", 3.0 + laps * 2 * math.pi * 3.0 / 2.0, circle(p0, 3.0, 2.0, 3.0))
+    fl.fly("back2", 4.0, still(p0))
+    w8 = 0.5
+    fl.fly("eight", 3.0 + laps * 2 * math.pi / w8, eight(p0, 3.0, w8, 3.0))
+    fl.fly("back3", 4.0, still(p0))
+
+    def wind_on(t: float, f: Flight) -> None:
+        if "wind_on" not in extra:
+            extra["wind_on"] = 1.0
+            c.inject("wind", n=5.0, e=0.0, d=0.0, gust=2.0)
+    fl.fly("wind_settle", 6.0, still(p0), wind_on)
+    fl.fly("wind", 10.0 if quick else 20.0, still(p0))
+    c.inject("wind", n=0.0, e=0.0, d=0.0, gust=0.0)
+    fl.fly("calm", 5.0, still(p0))
+
+    def payload(t: float, f: Flight) -> None:
+        if "payload_t" not in extra and t >= 1.0:
+            extra["payload_t"] = t
+            c.request("bench_payload", mass_factor=1.2)
+        if "payload_t" in extra and "hte_est" not in extra and t >= extra["payload_t"] + 5.0:
+            extra["hte_est"] = drv.hover_thrust_estimate()
+            extra["hte_true"] = float(c.request("bench_hover")["true_hover_thrust"])
+    fl.fly("payload", 16.0, still(p0), payload)
+    c.request("bench_payload", mass_factor=1.0)
+    fl.fly("unload", 5.0, still(p0))
+
+    def failsafe(t: float, f: Flight) -> None:
+        if "failsafe_t" not in extra and t >= 1.0:
+            extra["failsafe_t"] = t
+            drv.trigger_failsafe()
+    fl.fly("failsafe", 9.0, still(p0), failsafe)
+    hold = [r for r in fl.seg("failsafe") if r["mode"] == "AUTO_LOITER"]
+    extra["hold_after_s"] = (hold[0]["t"] - extra.get("failsafe_t", 0.0)) if hold else math.nan
+    extra["crashed"] = float(any(r["crashed"] for r in fl.rows))
+    return fl, extra
+
+
+# ------------------------------------------------------------------ metrics
+def norm(a: Any, b: Any) -> float:
+    return math.sqrt(sum((float(x) - float(y)) ** 2 for x, y in zip(a, b)))
+
+
+def rms(v: list[float]) -> float:
+    return math.sqrt(sum(x * x for x in v) / len(v)) if v else math.nan
+
+
+def step_figures(rows: list[dict[str, Any]], axis: int, start: float, size: float, src: str) -> dict[str, float]:
+    y = [((r[src][axis] - start) / size, r["t"]) for r in rows]
+    out: dict[str, float] = {}
+    t10 = next((t for v, t in y if v >= 0.1), math.nan)
+    t90 = next((t for v, t in y if v >= 0.9), math.nan)
+    out["rise_s"] = t90 - t10
+    out["overshoot_pct"] = max(0.0, (max(v for v, _ in y) - 1.0) * 100.0)
+    outside = [t for v, t in y if abs(v - 1.0) > 0.02]
+    out["settle_s"] = math.nan if not outside or outside[-1] >= y[-1][1] - 1e-9 else (outside[-1] if outside else 0.0)
+    if outside and outside[-1] >= y[-1][1] - 0.5:
+        out["settle_s"] = math.nan  # still outside the band at the end of the window
+    return out
+
+
+def metrics(fl: Flight, extra: dict[str, float]) -> dict[str, float]:
+    m: dict[str, float] = {}
+    for src, sfx in (("pos", ""), ("est", "_est")):
+        for tag in ("hover", "wind"):
+            e = [norm(r[src], r["sp"]) for r in fl.seg(tag)]
+            m[f"{tag}_rms_m{sfx}"] = rms(e)
+            m[f"{tag}_max_m{sfx}"] = max(e) if e else math.nan
+        for tag, skip in (("circle", 4.0), ("eight", 4.0)):
+            e = [norm(r[src], r["sp"]) for r in fl.seg(tag) if r["t"] >= skip]
+            m[f"{tag}_rms_m{sfx}"] = rms(e)
+            m[f"{tag}_max_m{sfx}"] = max(e) if e else math.nan
+        sh = fl.seg("step_h")
+        if sh:
+            start_n = fl.seg("hover")[-1][src][0] if fl.seg("hover") else sh[0][src][0]
+            for k, v in step_figures(sh, 0, start_n, sh[0]["sp"][0] - start_n, src).items():
+                m[f"step_h_{k}{sfx}"] = v
+        sv = fl.seg("step_v")
+        if sv:
+            start_d = sh[-1][src][2] if sh else sv[0][src][2]
+            for k, v in step_figures(sv, 2, start_d, sv[0]["sp"][2] - start_d, src).items():
+                m[f"step_v_{k}{sfx}"] = v
+        pl = fl.seg("payload")
+        tp = extra.get("payload_t", math.nan)
+        after = [r for r in pl if r["t"] >= tp]
+        if after:
+            dz = [(r[src][2] - r["sp"][2], r["t"]) for r in after]
+            m[f"payload_dip_m{sfx}"] = max(0.0, max(v for v, _ in dz))
+            out_band = [t for v, t in dz if abs(v) > 0.1]
+            m[f"payload_recovery_s{sfx}"] = (0.0 if not out_band else (math.nan if out_band[-1] >= dz[-1][1] - 0.5 else out_band[-1] - tp))
+        fs = fl.seg("failsafe")
+        tf = extra.get("failsafe_t", math.nan)
+        after = [r for r in fs if r["t"] >= tf]
+        if after:
+            p_at = after[0][src]
+            e = [norm(r[src], p_at) for r in after]
+            m[f"failsafe_max_dev_m{sfx}"] = max(e)
+            m[f"failsafe_end_dev_m{sfx}"] = e[-1]
+    m["payload_hover_thrust_err"] = abs(extra.get("hte_est", math.nan) - extra.get("hte_true", math.nan))
+    m["failsafe_hold_after_s"] = extra.get("hold_after_s", math.nan)
+    m["crashed"] = extra.get("crashed", 0.0)
+    return m
+
+
+# ------------------------------------------------------------------ one vehicle
+def fly_one(controller: str, model: str, seed: int, quick: bool, rate_hz: float) -> tuple[Flight, dict[str, float]]:
+    with start_simtap(model=model, seed=seed, params=SIM_PARAMS) as sim:
+        if controller == "offboardd":
+            with B.daemon_proc(sim, B.daemon_config(rate_hz, PROFILE[model], DAEMON_EXTRA)) as d:
+                drv = OffboarddDriver(sim, d)
+                try:
+                    fl, extra = programme(sim, drv, quick)
+                finally:
+                    drv.close()
+                    B.stop_daemon(d)
+        else:
+            drv2 = Px4Driver(sim)
+            try:
+                fl, extra = programme(sim, drv2, quick)
+            finally:
+                drv2.close()
+    return fl, extra
+
+
+# ------------------------------------------------------------------ plots
+SCEN = {"hover": "hover 30 s", "step_h": "5 m horizontal step", "step_v": "3 m vertical step", "circle": "3 m circle at 2 m/s",
+        "eight": "figure eight", "wind": "hover in 5 m/s wind + gusts", "payload": "+20 % mass in hover", "failsafe": "failsafe hand-over to Hold"}
+
+
+def plot(model: str, seed: int, flights: dict[str, Flight]) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(B.FIG_DIR, exist_ok=True)
+    paths = []
+    colors = {"offboardd": "tab:blue", "px4": "tab:orange"}
+    for tag, title in SCEN.items():
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+        for name, fl in flights.items():
+            rows = fl.seg(tag)
+            if not rows:
+                continue
+            t = [r["t"] for r in rows]
+            if tag in ("circle", "eight"):
+                ax1.plot([r["pos"][1] for r in rows], [r["pos"][0] for r in rows], color=colors[name], label=f"{name} (truth)")
+                if name == "offboardd":
+                    ax1.plot([r["sp"][1] for r in rows], [r["sp"][0] for r in rows], "k--", label="setpoint")
+                ax1.set_xlabel("east (m)")
+                ax1.set_ylabel("north (m)")
+                ax1.set_aspect("equal", "datalim")
+            else:
+                axis = 0 if tag in ("step_h",) else 2 if tag in ("step_v", "payload") else None
+                if axis is not None:
+                    sgn = -1.0 if axis == 2 else 1.0
+                    ax1.plot(t, [sgn * r["pos"][axis] for r in rows], color=colors[name], label=f"{name} (truth)")
+                    ax1.plot(t, [sgn * r["est"][axis] for r in rows], color=colors[name], alpha=0.4, lw=0.8, label=f"{name} (estimate)")
+                    if name == "offboardd":
+                        ax1.plot(t, [sgn * r["sp"][axis] for r in rows], "k--", label="setpoint")
+                    ax1.set_ylabel("north (m)" if axis == 0 else "altitude -D (m)")
+                else:
+                    ax1.plot([r["pos"][1] - r["sp"][1] for r in rows], [r["pos"][0] - r["sp"][0] for r in rows], color=colors[name], label=f"{name} (truth)")
+                    ax1.set_xlabel("east error (m)")
+                    ax1.set_ylabel("north error (m)")
+                    ax1.set_aspect("equal", "datalim")
+                if axis is not None:
+                    ax1.set_xlabel("t (s)")
+            ax2.plot(t, [norm(r["pos"], r["sp"]) for r in rows], color=colors[name], label=f"{name} vs truth")
+            ax2.plot(t, [norm(r["est"], r["sp"]) for r in rows], color=colors[name], alpha=0.4, lw=0.8, label=f"{name} vs estimate")
+        ax2.set_xlabel("t (s)")
+        ax2.set_ylabel("|position - setpoint| (m)")
+        ax1.legend(fontsize=7)
+        ax2.legend(fontsize=7)
+        fig.suptitle(f"{title}: {model}, seed {seed} (setpoint vs offboardd vs the vehicle's own controller)")
+        fig.tight_layout()
+        path = os.path.join(B.FIG_DIR, f"fq_{model}_{tag}.png")
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+# ------------------------------------------------------------------ report
+ROWS = [("hover_rms_m", "hover RMS (m)"), ("hover_max_m", "hover max (m)"),
+        ("step_h_rise_s", "5 m step rise (s)"), ("step_h_overshoot_pct", "5 m step overshoot (%)"), ("step_h_settle_s", "5 m step 2 % settling (s)"),
+        ("step_v_rise_s", "3 m climb rise (s)"), ("step_v_overshoot_pct", "3 m climb overshoot (%)"), ("step_v_settle_s", "3 m climb 2 % settling (s)"),
+        ("circle_rms_m", "circle RMS (m)"), ("circle_max_m", "circle max (m)"), ("eight_rms_m", "eight RMS (m)"), ("eight_max_m", "eight max (m)"),
+        ("wind_rms_m", "wind RMS (m)"), ("wind_max_m", "wind max (m)"),
+        ("payload_dip_m", "payload altitude dip (m)"), ("payload_recovery_s", "payload recovery (s)"),
+        ("failsafe_max_dev_m", "failsafe max deviation (m)"), ("failsafe_end_dev_m", "failsafe final offset (m)")]
+TRACKING = ("hover_rms_m", "circle_rms_m", "eight_rms_m", "wind_rms_m")
+
+
+def mean(v: list[float]) -> float:
+    v = [x for x in v if math.isfinite(x)]
+    return sum(v) / len(v) if v else math.nan
+
+
+def ratio(a: float, b: float) -> float:
+    return a / b if math.isfinite(a) and math.isfinite(b) and b > 0 else math.nan
+
+
+def docs_section(results: dict[str, dict[str, dict[str, list[float]]]], cmd: str, loads: list[str], figs: list[str]) -> str:
+    lines = ["## Flight quality (bench/flight_quality.py)", "", f"Command: `{cmd}`", "",
+             B.machine_md({"load average during the runs (1/5/15 min, per vehicle)": "; ".join(loads)}), "",
+             "offboardd = the daemon flying attitude + thrust (follow commands, position + velocity at 50 Hz); "
+             "px4 = the sim's own PX4-like position controller fed the same trajectory as SET_POSITION_TARGET_LOCAL_NED "
+             "(position + velocity) in OFFBOARD. Mean over seeds; ratio = offboardd / px4 (<= 1: offboardd no worse). "
+             "\"est\" = against the vehicle's own estimate instead of the ground truth.", ""]
+    notes = []
+    for model, per in results.items():
+        lines += [f"### {model} (profile {PROFILE[model]})", "",
+                  "| figure | offboardd | px4 | ratio | offboardd (est) | px4 (est) | ratio (est) |", "|---|---|---|---|---|---|---|"]
+        for key, label in ROWS:
+            a, b = mean(per["offboardd"].get(key, [])), mean(per["px4"].get(key, []))
+            ae, be = mean(per["offboardd"].get(key + "_est", [])), mean(per["px4"].get(key + "_est", []))
+            lines.append(f"| {label} | {B.fmt(a)} | {B.fmt(b)} | {B.fmt(ratio(a, b), 2)} | {B.fmt(ae)} | {B.fmt(be)} | {B.fmt(ratio(ae, be), 2)} |")
+            if key in TRACKING:
+                goal = 0.5 if key.startswith(("circle", "eight")) else 1.0
+                r = ratio(a, b)
+                if not (r <= goal):
+                    notes.append(f"- {model} {label}: ratio {B.fmt(r, 2)} against the goal <= {goal} (truth; estimate: {B.fmt(ratio(ae, be), 2)}): NOT met.")
+        a, b = mean(per["offboardd"].get("payload_hover_thrust_err", [])), mean(per["px4"].get("payload_hover_thrust_err", []))
+        lines.append(f"| payload hover-thrust estimate error after 5 s | {B.fmt(a)} | {B.fmt(b)} | {B.fmt(ratio(a, b), 2)} | | | |")
+        a, b = mean(per["offboardd"].get("failsafe_hold_after_s", [])), mean(per["px4"].get("failsafe_hold_after_s", []))
+        lines.append(f"| failsafe: Hold entered after (s) | {B.fmt(a)} | {B.fmt(b)} | | | | |")
+        crashes = sum(sum(per[c].get("crashed", [])) for c in per)
+        lines.append(f"| crashes | {int(sum(per['offboardd'].get('crashed', [])))} | {int(sum(per['px4'].get('crashed', [])))} | | | | |")
+        lines.append("")
+        if crashes:
+            notes.append(f"- {model}: {int(crashes)} crash(es) in the run.")
+    lines += ["Goals: tracking ratio <= 1.0 on every scenario, <= 0.5 on the circle and the figure eight.", ""]
+    lines += notes or ["- all goals met in this run."]
+    lines += ["", "Figures (first seed of each model): " + ", ".join(f"[{os.path.basename(p)}](bench/{os.path.basename(p)})" for p in figs), ""]
+    for p in figs:
+        if p.endswith(("_circle.png", "_eight.png", "_step_h.png", "_payload.png")):
+            lines.append(f"![{os.path.basename(p)}](bench/{os.path.basename(p)})")
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="one seed, shorter hover/wind, one lap (sihsim_quadx and x500)")
+    ap.add_argument("--models", default="sihsim_quadx,x500")
+    ap.add_argument("--seeds", default=None, help="comma separated (default 0,1,2; --quick: 0)")
+    ap.add_argument("--rate", type=float, default=50.0, help="the daemon's control rate (its default: 50 Hz)")
+    ap.add_argument("--raw", metavar="DIR", help="also write every flight's samples as JSON into DIR")
+    ap.add_argument("--write-docs", action="store_true", help="replace the flight-quality section of docs/BENCHMARKS.md and the PNGs")
+    args = ap.parse_args()
+    models = [m for m in args.models.split(",") if m]
+    for m in models:
+        if m not in PROFILE:
+            ap.error(f"--models: unknown model {m!r} (known: {', '.join(PROFILE)})")
+    seeds = [int(s) for s in (args.seeds or ("0" if args.quick else "0,1,2")).split(",")]
+    results: dict[str, dict[str, dict[str, list[float]]]] = {}
+    loads: list[str] = []
+    figs: list[str] = []
+    for model in models:
+        per: dict[str, dict[str, list[float]]] = {"offboardd": {}, "px4": {}}
+        for seed in seeds:
+            flights = {}
+            for ctrl in ("offboardd", "px4"):
+                loads.append(f"{model}/{seed}/{ctrl} {B.loadavg()}")
+                fl, extra = fly_one(ctrl, model, seed, args.quick, args.rate)
+                m = metrics(fl, extra)
+                flights[ctrl] = fl
+                if args.raw:
+                    os.makedirs(args.raw, exist_ok=True)
+                    with open(os.path.join(args.raw, f"{model}_s{seed}_{ctrl}.json"), "w") as f:
+                        json.dump({"rows": fl.rows, "marks": fl.marks, "extra": extra, "metrics": m}, f)
+                for k, v in m.items():
+                    per[ctrl].setdefault(k, []).append(v)
+                print(B.kv_line(f"flight_{model}_s{seed}_{ctrl}", m), flush=True)
+            if seed == seeds[0] and args.write_docs:
+                figs += plot(model, seed, flights)
+        results[model] = per
+    if args.write_docs:
+        cmd = ("/work/venv/bin/python bench/flight_quality.py " + " ".join(sys.argv[1:])).strip()
+        B.write_section("flight_quality", docs_section(results, cmd, loads, figs))
+    final: dict[str, Any] = {}
+    for model, per in results.items():
+        short = "quadx" if model == "sihsim_quadx" else model
+        for key in TRACKING + ("step_h_overshoot_pct", "payload_dip_m", "failsafe_max_dev_m"):
+            a, b = mean(per["offboardd"].get(key, [])), mean(per["px4"].get(key, []))
+            final[f"{short}_{key}_offboardd"] = a
+            final[f"{short}_{key}_px4"] = b
+            final[f"{short}_{key}_ratio"] = ratio(a, b)
+    final["seeds"] = len(seeds)
+    final["load"] = B.loadavg().split()[0]
+    print(B.kv_line("flight_quality", final))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
