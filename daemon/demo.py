@@ -549,7 +549,7 @@ def _outputs(out: Path, flight: Flight, figures: dict[str, Any], args: argparse.
     rec = flight.rec
     if rec.rows:
         write_track(out / "track.csv", rec.rows)
-    logs = sorted(out.glob("offboardd-*.ulg"))
+    logs = sorted(p.resolve() for p in out.glob("offboardd-*.ulg"))
     figures = dict(figures, exit_code=code, flight_logs=[str(p) for p in logs], daemon_log=str(out / "daemon.log"),
                    model=args.model, seed=args.seed)
     ev = [e.get("event") for e in flight.daemon.events()]
