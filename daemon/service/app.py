@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import datetime as _dt
 import math
 import signal
 import time
@@ -582,6 +583,7 @@ class App:
         self.cfg = new
         self.sv = replace(self.sv, limits=limits_from_config(new))
         self.watchdog.stall_s = new.failsafe.loop_stall_s
+        self.rc_map = rc_map_from_config(new, self.vehicle.params)
         log.info("reloaded", file=path, profile=self.profile)
         sdnotify.ready(self.sv.state.value, env=self.env)
 
@@ -589,8 +591,14 @@ class App:
     def status(self) -> dict[str, Any]:
         snap, st, out = self.last_snap, self.last_state, self.last_out
         src = self.source
+        d = self.sv.as_dict()
+        lf = d.get("last_failsafe")
+        if lf:  # monotonic times are for the daemon; people want an age and a wall-clock time
+            mono, wall = time.monotonic(), time.time()
+            lf["age_s"] = mono - lf["t_s"]
+            lf["utc"] = _dt.datetime.fromtimestamp(wall - (mono - lf["t_s"]), _dt.timezone.utc).isoformat(timespec="milliseconds")
         return {
-            **self.sv.as_dict(),
+            **d,
             "armed": snap.armed if snap else False,
             "connected": self.vehicle.connected,
             "flight_mode": snap.flight_mode if snap else "UNKNOWN",

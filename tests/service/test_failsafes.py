@@ -109,7 +109,8 @@ failsafe:
             tr = await h.wait_truth(lambda t: t["on_ground"], 40.0)
             assert not tr["crashed"]
             rep = await h.ctl("status")
-            assert rep["ok"] and rep["state"]["last_failsafe"]["reason"] == "battery_low"
+            lf = rep["state"]["last_failsafe"]
+            assert rep["ok"] and lf["reason"] == "battery_low" and lf["value"] < lf["bound"] and lf["age_s"] > 0 and lf["utc"].endswith("+00:00")
     asyncio.run(main())
     print("fs_times", times)
 
