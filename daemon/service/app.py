@@ -168,8 +168,11 @@ class App:
         except (asyncio.CancelledError, Exception):
             pass
         self.watchdog.stop()
-        if self.sv.commanding or self.vehicle.streaming:
+        flying_ours = self.last_snap is not None and self.last_snap.flight_mode == "OFFBOARD" and self.vehicle.streaming
+        if self.sv.commanding or flying_ours:
             # Hand the vehicle to Hold before we go: stop() ends the stream and commands Hold.
+            # Not when someone else flies it (a pilot in POSCTL): that would be a mode command
+            # against the pilot.
             self._commanding_flag = False
             try:
                 await asyncio.wait_for(self.vehicle.stop_offboard(urgent=True), 1.2)

@@ -112,6 +112,14 @@ def test_stick_modes_and_pilot_takeover():
             # and the daemon can be engaged again by command
             await _engage(h, "OFFBOARD")
             assert (await h.truth())["mode"] == "OFFBOARD"
+            # the pilot takes it again, then the daemon is stopped: no Hold against the pilot
+            await asyncio.to_thread(h.sim.control.mode_switch, "ALTCTL")
+            await h.until_state(lambda a: a.sv.state == S.State.RELEASED, 4.0)
+            h.app.request_stop()
+            await h.until_state(lambda a: a.vehicle._sdk is None, 5.0)
+            for _ in range(3):
+                tr = await h.sleep_sim(0.5)
+                assert tr["mode"] == "ALTCTL", tr["mode"]
     asyncio.run(main())
 
 
