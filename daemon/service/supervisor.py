@@ -350,6 +350,14 @@ def _enter_failsafe(sv: Supervisor, f: Failsafe, obs_pos_valid: bool, now_s: flo
     return _goto(sv, State.FAILSAFE, now_s, actions, last_failsafe=f, fallback_kind=kind, fallback_since_s=now_s, offboard_requested=False, arm_requested=False, tracking_bad_since_s=None)
 
 
+def _abandon_engage(flight_mode: str, reason: str, actions: list[Action]) -> None:
+    """An engage that did not complete. If the vehicle is in OFFBOARD it flies our stream: hand
+    it to Hold. Otherwise leave its mode alone (offboard.stop() would command Hold, against a
+    pilot flying POSCTL, say); MAVSDK stops its own stream at the next non-OFFBOARD heartbeat."""
+    if flight_mode == OFFBOARD:
+        actions.append(CommandFallback("hold", reason))
+
+
 def _who_took_over(mode: str) -> str:
     if mode in PILOT_MODES:
         return f"pilot ({mode}: mode switch or stick override)"
@@ -373,16 +381,16 @@ def step(sv: Supervisor, event: Event, now_s: float) -> Step:
         if sv.state != State.ENGAGING:
             return Step(sv)
         if not event.ok:
-            actions.append(Log("engage_failed", "warning", {"error": event.error}))
-            actions.append(CommandFallback("hold", "engage_failed"))
+            actions.append(Log("engage_failed", "warning", {"error": event.error, "flight_mode": sv.flight_mode}))
+            _abandon_engage(sv.flight_mode, "engage_failed", actions)
             sv = _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
         else:
             sv = replace(sv, offboard_acked_s=now_s)
         return Step(sv, tuple(actions))
     if isinstance(event, ArmResult):
         if sv.state == State.ENGAGING and not event.ok:
-            actions.append(Log("engage_failed", "warning", {"error": f"arm refused: {event.error}"}))
-            actions.append(CommandFallback("hold", "engage_failed"))
+            actions.append(Log("engage_failed", "warning", {"error": f"arm refused: {event.error}", "flight_mode": sv.flight_mode}))
+            _abandon_engage(sv.flight_mode, "engage_failed", actions)
             sv = _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
         return Step(sv, tuple(actions))
     if isinstance(event, FallbackResult):
@@ -483,7 +491,7 @@ def _tick_engaging(sv: Supervisor, obs: Observation, now_s: float, actions: list
     if now_s - sv.step_since_s > sv.limits.engage_timeout_s:
         what = "not armed" if sv.arm_requested else "OFFBOARD not confirmed"
         actions.append(Log("engage_failed", "warning", {"error": what, "flight_mode": obs.flight_mode, "armed": obs.armed}))
-        actions.append(CommandFallback("hold", "engage_timeout"))
+        _abandon_engage(obs.flight_mode, "engage_timeout", actions)
         return _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
     return sv
 

@@ -138,6 +138,16 @@ def test_engage_not_confirmed_times_out_to_hold():
     assert r.sv.state == S.State.ENGAGING
     r.tick(dt=1.5, flight_mode="POSCTL")
     assert r.sv.state == S.State.STANDBY and not r.sv.commanding
+    assert not r.kinds(S.CommandFallback), "no mode command against whoever flies POSCTL"
+
+
+def test_engage_abandoned_in_offboard_holds():
+    r = Run()
+    r.tick()
+    r.ev(S.EngageRequest(Mode.OFFBOARD))
+    r.ev(S.OffboardStarted(True))
+    r.tick(dt=3.5, flight_mode="OFFBOARD", armed=False)  # switched, but disarmed meanwhile
+    assert r.sv.state == S.State.STANDBY
     assert r.kinds(S.CommandFallback)[0].kind == "hold"
 
 
