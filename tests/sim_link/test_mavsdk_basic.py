@@ -79,17 +79,17 @@ def test_startup_timing_and_early_arm_is_refused() -> None:
 @pytest.mark.timeout(90)
 def test_takeoff_hover_in_hold_and_land() -> None:
     async def body() -> None:
-        with start_sim(params={"MIS_TAKEOFF_ALT": 3.0}) as sim:
+        with start_sim(params={"MIS_TAKEOFF_ALT": 2.0}) as sim:
             async with connect(sim) as d:
                 ground_d = d.truth()["pos_ned"][2]
-                await d.takeoff_to_hold()
-                tr = d.truth()
+                await d.takeoff_to_hold()  # Hold within NAV_MC_ALT_RAD (0.8 m), climbing on
+                tr = sim.control.sleep_sim(3.0)
                 # PX4's "5 m" take-offs ended at 4.4-5.8 m true altitude (its estimate errs too)
-                assert 2.2 < -(tr["pos_ned"][2] - ground_d) < 3.8
+                assert 1.4 < -(tr["pos_ned"][2] - ground_d) < 2.8
                 assert await d.tel.in_air()
                 # hold: sit there (PX4 wanders 0.1-0.3 m/s following its estimate)
                 p0 = tr["pos_ned"]
-                tr = sim.control.sleep_sim(4.0)
+                tr = sim.control.sleep_sim(3.0)
                 assert tr["mode"] == "AUTO_LOITER" and not tr["crashed"]
                 assert dist(tr["pos_ned"], p0) < 1.0
                 # position offboard (SET_POSITION_TARGET_LOCAL_NED): 2 m north of the estimate
@@ -99,7 +99,7 @@ def test_takeoff_hover_in_hold_and_land() -> None:
                 await d.offboard.set_position_ned(target)
                 sim.control.sleep_sim(1.0)
                 await d.offboard.start()
-                tr = sim.control.sleep_sim(8.0)
+                tr = sim.control.sleep_sim(6.0)
                 assert tr["mode"] == "OFFBOARD" and tr["flying"] == "offboard_position"
                 moved = [a - b for a, b in zip(tr["estimate"]["pos_ned"], est)]
                 assert abs(moved[0] - 2.0) < 0.4 and abs(moved[1]) < 0.4 and abs(moved[2]) < 0.4, moved

@@ -132,7 +132,7 @@ def test_link_and_estimator_faults_on_the_ground() -> None:
 @pytest.mark.timeout(120)
 def test_wind_battery_and_motor_faults_in_flight() -> None:
     async def body() -> None:
-        with start_sim(params={"MIS_TAKEOFF_ALT": 4.0}) as sim:
+        with start_sim(params={"MIS_TAKEOFF_ALT": 3.0}) as sim:
             c = sim.control
             async with connect(sim) as d:
                 await d.takeoff_to_hold()

@@ -59,7 +59,7 @@ def test_default_rates_match_px4_sitl() -> None:
         counts: dict[str, int] = defaultdict(int)
         senders = set()
         t_start = sim.control.truth()["t_s"]
-        window_s = 8.0
+        window_s = 6.0
         wall_end = time.monotonic() + 40
         t_now = t_start
         while t_now - t_start < window_s and time.monotonic() < wall_end:
