@@ -491,8 +491,8 @@ class App:
 
     async def _do_start_offboard(self) -> None:
         # Setpoints must be streaming first: MAVSDK refuses start() without one, and PX4 wants
-        # the stream for about a second. Counted from this engage: MAVSDK stops its stream by
-        # itself whenever a heartbeat shows the vehicle outside OFFBOARD.
+        # the stream for about a second. Counted from this engage's own setpoints: a stop()
+        # from an earlier fallback may have ended the stream after our flag last said so.
         t0, n0 = time.monotonic(), self.vehicle.setpoints_sent
         while self.sv.state == S.State.ENGAGING:
             if self.vehicle.setpoints_sent > n0 and time.monotonic() - t0 >= STREAM_BEFORE_START_S:
@@ -510,8 +510,8 @@ class App:
                 ev = S.OffboardStarted(False, e.result)
                 if e.result != "NO_SETPOINT_SET":
                     break
-                # a heartbeat (still not OFFBOARD) stopped MAVSDK's stream between our last
-                # setpoint and start(): the next tick restarts it
+                # a stop() (an earlier fallback completing) ended MAVSDK's stream between our
+                # last setpoint and start(): the next tick restarts it
                 n = self.vehicle.setpoints_sent
                 while self.vehicle.setpoints_sent == n and self.sv.state == S.State.ENGAGING:
                     await asyncio.sleep(0.005)

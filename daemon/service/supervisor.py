@@ -16,7 +16,9 @@ Rules that come from measured PX4/MAVSDK behaviour (../shared/notes):
   commanding and the vehicle shows OFFBOARD while our stream exists, it is flying something
   stale of ours: hand it to Hold. A stall never ends with a silent re-take.
 - A pilot (or PX4) that takes the vehicle out of OFFBOARD is never fought: we stop commanding
-  at once and send no mode command at all (``offboard.stop()`` would switch to Hold).
+  at once and send no mode command at all (``offboard.stop()`` would switch to Hold). MAVSDK
+  has no way to end its 20 Hz re-send without that mode command, so the stale stream goes on
+  (PX4 ignores it outside OFFBOARD) until we engage again or hand an OFFBOARD vehicle to Hold.
 - flight_mode comes from the 1 Hz heartbeat: confirmation timeouts are seconds, not ticks.
 """
 
@@ -352,8 +354,10 @@ def _enter_failsafe(sv: Supervisor, f: Failsafe, obs_pos_valid: bool, now_s: flo
 
 def _abandon_engage(flight_mode: str, reason: str, actions: list[Action]) -> None:
     """An engage that did not complete. If the vehicle is in OFFBOARD it flies our stream: hand
-    it to Hold. Otherwise leave its mode alone (offboard.stop() would command Hold, against a
-    pilot flying POSCTL, say); MAVSDK stops its own stream at the next non-OFFBOARD heartbeat."""
+    it to Hold. Otherwise leave its mode alone: offboard.stop() would command Hold, against a
+    pilot flying POSCTL, say. MAVSDK keeps re-sending our last setpoint at 20 Hz (measured: it
+    does not stop on a non-OFFBOARD heartbeat); PX4 ignores it outside OFFBOARD, and should the
+    vehicle enter OFFBOARD later without us, the idle rule below hands it to Hold."""
     if flight_mode == OFFBOARD:
         actions.append(CommandFallback("hold", reason))
 
