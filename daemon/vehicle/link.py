@@ -32,6 +32,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numpy as np
 import structlog
 
 from mavsdk.component_type import ComponentType
@@ -216,8 +217,12 @@ class Vehicle:
 
     # ---- callbacks (MAVSDK's callback thread: keep them short, no asyncio calls but threadsafe ones) ----
     def _on_connected_cb(self, connected: bool, _ud: Any) -> None:
-        if self._loop is not None:
-            self._loop.call_soon_threadsafe(self._on_connected, bool(connected))
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            try:
+                loop.call_soon_threadsafe(self._on_connected, bool(connected))
+            except RuntimeError:  # the loop closed meanwhile (shutdown)
+                pass
 
     def _on_connected(self, connected: bool) -> None:
         if connected == self.connected:
@@ -254,8 +259,6 @@ class Vehicle:
         self.rc.put(json.loads(msg.fields_json))
 
     def _on_att(self, q: Any, _ud: Any) -> None:
-        import numpy as np
-
         self.att.put((np.array([q.w, q.x, q.y, q.z]), q.timestamp_us * 1e-6))
 
     # ---- rates ----
