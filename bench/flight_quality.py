@@ -16,14 +16,14 @@ programme, one after the other:
 Programme (sim time; after take-off to 2.5 m and 5 s at the start point P0):
 hover (30 s; quick 10), 5 m north step (10 s), 3 m climb step (10 s), back to P0, a 3 m circle
 at 2 m/s (2 laps; quick 1), a figure eight (A = 3 m, peak 2.1 m/s; 2 cycles; quick 1), hover in
-5 m/s wind from the south with 2 m/s gusts (20 s; quick 10), +20 % mass in hover (15 s), and the
+5 m/s wind from the south with 2 m/s gusts (after 10 s, quick 6: 20 s, quick 10; then 12 s calm), +20 % mass in hover (15 s), and the
 failsafe hand-over (offboardd: the vehicle stops sending position, the daemon hands over to
 Hold; px4: the setpoint stream stops, PX4's offboard-loss action is Hold), 8 s.
 
 Every figure against the ground truth and against the vehicle's own estimate (truth["estimate"]).
 Circle/eight errors are taken after the speed ramp (3 s) plus 1 s. Step figures on the step
 axis: rise 10-90 %, overshoot, 2 % settling (nan: not settled in the window). Payload: altitude
-dip, recovery (back within 0.1 m for good), hover-thrust estimate error 5 s after the change
+dip and recovery (back within 0.1 m for good) against the altitude held just before, hover-thrust estimate error 5 s after the change
 (offboardd: the law's estimate from status; px4: the sim PX4's MPC_USE_HTE estimate).
 A PNG per scenario in docs/bench/ (first seed of each model). Last line ``flight_quality ...``.
 """
@@ -282,10 +282,10 @@ def programme(sim: Any, drv: Any, quick: bool) -> tuple[Flight, dict[str, float]
         if "wind_on" not in extra:
             extra["wind_on"] = 1.0
             c.inject("wind", n=5.0, e=0.0, d=0.0, gust=2.0)
-    fl.fly("wind_settle", 6.0, still(p0), wind_on)
+    fl.fly("wind_settle", 6.0 if quick else 10.0, still(p0), wind_on)
     fl.fly("wind", 10.0 if quick else 20.0, still(p0))
     c.inject("wind", n=0.0, e=0.0, d=0.0, gust=0.0)
-    fl.fly("calm", 5.0, still(p0))
+    fl.fly("calm", 12.0, still(p0))  # the wind integrators unwind before the payload
 
     def payload(t: float, f: Flight) -> None:
         if "payload_t" not in extra and t >= 1.0:
@@ -296,7 +296,7 @@ def programme(sim: Any, drv: Any, quick: bool) -> tuple[Flight, dict[str, float]
             extra["hte_true"] = float(c.request("bench_hover")["true_hover_thrust"])
     fl.fly("payload", 16.0, still(p0), payload)
     c.request("bench_payload", mass_factor=1.0)
-    fl.fly("unload", 5.0, still(p0))
+    fl.fly("unload", 8.0, still(p0))
 
     def failsafe(t: float, f: Flight) -> None:
         if "failsafe_t" not in extra and t >= 1.0:
@@ -326,9 +326,12 @@ def step_figures(rows: list[dict[str, Any]], axis: int, start: float, size: floa
     out["rise_s"] = t90 - t10
     out["overshoot_pct"] = max(0.0, (max(v for v, _ in y) - 1.0) * 100.0)
     outside = [t for v, t in y if abs(v - 1.0) > 0.02]
-    out["settle_s"] = math.nan if not outside or outside[-1] >= y[-1][1] - 1e-9 else (outside[-1] if outside else 0.0)
-    if outside and outside[-1] >= y[-1][1] - 0.5:
+    if not outside:
+        out["settle_s"] = 0.0
+    elif outside[-1] >= y[-1][1] - 0.5:
         out["settle_s"] = math.nan  # still outside the band at the end of the window
+    else:
+        out["settle_s"] = outside[-1]
     return out
 
 
@@ -355,9 +358,12 @@ def metrics(fl: Flight, extra: dict[str, float]) -> dict[str, float]:
                 m[f"step_v_{k}{sfx}"] = v
         pl = fl.seg("payload")
         tp = extra.get("payload_t", math.nan)
+        before = [r[src][2] for r in pl if r["t"] < tp]
         after = [r for r in pl if r["t"] >= tp]
-        if after:
-            dz = [(r[src][2] - r["sp"][2], r["t"]) for r in after]
+        if after and before:
+            # against where it hovered just before (the estimate's offset from the truth cancels)
+            ref = sum(before) / len(before)
+            dz = [(r[src][2] - ref, r["t"]) for r in after]
             m[f"payload_dip_m{sfx}"] = max(0.0, max(v for v, _ in dz))
             out_band = [t for v, t in dz if abs(v) > 0.1]
             m[f"payload_recovery_s{sfx}"] = (0.0 if not out_band else (math.nan if out_band[-1] >= dz[-1][1] - 0.5 else out_band[-1] - tp))
@@ -519,6 +525,7 @@ def main() -> int:
     ap.add_argument("--seeds", default=None, help="comma separated (default 0,1,2; --quick: 0)")
     ap.add_argument("--rate", type=float, default=50.0, help="the daemon's control rate (its default: 50 Hz)")
     ap.add_argument("--raw", metavar="DIR", help="also write every flight's samples as JSON into DIR")
+    ap.add_argument("--from-raw", metavar="DIR", help="fly nothing: recompute figures, plots and docs from a --raw DIR")
     ap.add_argument("--write-docs", action="store_true", help="replace the flight-quality section of docs/BENCHMARKS.md and the PNGs")
     args = ap.parse_args()
     models = [m for m in args.models.split(",") if m]
@@ -529,19 +536,35 @@ def main() -> int:
     results: dict[str, dict[str, dict[str, list[float]]]] = {}
     loads: list[str] = []
     figs: list[str] = []
+    if args.from_raw:
+        import glob
+
+        found = sorted(glob.glob(os.path.join(args.from_raw, "*_s*_*.json")))
+        models = [m for m in models if any(os.path.basename(f).startswith(m + "_s") for f in found)]
+        seeds = sorted({int(os.path.basename(f).rsplit("_s", 1)[1].split("_")[0]) for f in found})
     for model in models:
         per: dict[str, dict[str, list[float]]] = {"offboardd": {}, "px4": {}}
         for seed in seeds:
             flights = {}
             for ctrl in ("offboardd", "px4"):
-                loads.append(f"{model}/{seed}/{ctrl} {B.loadavg()}")
-                fl, extra = fly_one(ctrl, model, seed, args.quick, args.rate)
+                if args.from_raw:
+                    path = os.path.join(args.from_raw, f"{model}_s{seed}_{ctrl}.json")
+                    if not os.path.exists(path):
+                        continue
+                    raw = json.load(open(path))
+                    fl, extra = Flight(None, None), raw["extra"]
+                    fl.rows, fl.marks = raw["rows"], raw["marks"]
+                    loads.append(raw.get("load", f"{model}/{seed}/{ctrl} ?"))
+                else:
+                    loads.append(f"{model}/{seed}/{ctrl} {B.loadavg()}")
+                    fl, extra = fly_one(ctrl, model, seed, args.quick, args.rate)
                 m = metrics(fl, extra)
                 flights[ctrl] = fl
-                if args.raw:
+                if args.raw and not args.from_raw:
                     os.makedirs(args.raw, exist_ok=True)
                     with open(os.path.join(args.raw, f"{model}_s{seed}_{ctrl}.json"), "w") as f:
-                        json.dump({"rows": fl.rows, "marks": fl.marks, "extra": extra, "metrics": m}, f)
+                        json.dump({"rows": fl.rows, "marks": fl.marks, "extra": extra, "metrics": m, "load": loads[-1],
+                                   "quick": args.quick}, f)
                 for k, v in m.items():
                     per[ctrl].setdefault(k, []).append(v)
                 print(B.kv_line(f"flight_{model}_s{seed}_{ctrl}", m), flush=True)

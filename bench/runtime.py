@@ -176,6 +176,7 @@ def run_rate(rate: float, seconds: float, idle_s: float, log: Any) -> dict[str, 
             out["engaged_at_end"] = float(st["state"] == "engaged")
             tr = sim.control.truth()
             out["crashed"] = float(tr["crashed"])
+            out["sim_slips"] = float((sim.control.status().get("loop") or {}).get("slips", math.nan))
             B.stop_daemon(d)
         with open(recpath) as f:
             rec = json.load(f)
@@ -206,7 +207,11 @@ def soak(minutes: float, rate: float = 100.0) -> dict[str, float]:
             samples.append((time.monotonic() - t0, B.mem_kb(d.proc.pid)["VmRSS"] / 1024.0))
             cpu = 100.0 * (B.cpu_seconds(d.proc.pid) - c0) / (time.monotonic() - t0)
             hwm = B.mem_kb(d.proc.pid)["VmHWM"] / 1024.0
-            engaged = d.ctl("status")["state"]["state"] == "engaged"
+            st = d.ctl("status")["state"]
+            engaged = st["state"] == "engaged"
+            last_fs = (st.get("last_failsafe") or {}).get("reason")
+            failsafes = [e for e in d.log_events() if e.get("event") == "failsafe"]
+            slips = (sim.control.status().get("loop") or {}).get("slips", math.nan)
             B.stop_daemon(d)
     after = [(t, r) for t, r in samples if t >= 60.0] or samples
     n = len(after)
@@ -217,7 +222,9 @@ def soak(minutes: float, rate: float = 100.0) -> dict[str, float]:
     return {"soak_minutes": minutes, "soak_rate_hz": rate, "soak_rss_start_mb": samples[0][1],
             "soak_rss_1min_mb": after[0][1], "soak_rss_end_mb": samples[-1][1], "soak_peak_rss_mb": hwm,
             "soak_growth_after_1min_mb": after[-1][1] - after[0][1], "soak_slope_kb_per_min": slope * 1024 * 60,
-            "soak_cpu_pct": cpu, "soak_engaged_at_end": float(engaged)}
+            "soak_cpu_pct": cpu, "soak_engaged_at_end": float(engaged), "soak_state_at_end": st["state"],
+            "soak_last_failsafe": str(last_fs), "soak_failsafes": len(failsafes),
+            "soak_failsafe_reasons": ",".join(sorted({str(e.get("reason")) for e in failsafes})) or "none", "soak_sim_slips": slips}
 
 
 def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float]], soaked: dict[str, float] | None, cmd: str) -> str:
@@ -230,7 +237,7 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
             ("tick_p99_ms", "tick run time p99 (ms)"),
             ("e2e_read_p50_ms", "e2e to sim step p50 (ms)"), ("e2e_read_p99_ms", "e2e to sim step p99 (ms)"), ("e2e_samples", "e2e samples"),
             ("cpu_pct", "CPU % of one core"), ("peak_rss_mb", "peak RSS (MB)"), ("idle_cpu_pct", "idle-connected CPU %"),
-            ("idle_rss_mb", "idle RSS (MB)"), ("sim_cpu_pct", "sim's CPU % (same host)"), ("load_before", "load avg (1 min) before"),
+            ("idle_rss_mb", "idle RSS (MB)"), ("sim_cpu_pct", "sim's CPU % (same host)"), ("sim_slips", "sim real-time slips (4 ms steps)"), ("load_before", "load avg (1 min) before"),
             ("load_after", "load avg after")]
     rates = sorted(per_rate)
     lines = ["## Runtime (bench/runtime.py)", "", f"Command: `{cmd}`", "", B.machine_md(), "",
@@ -241,24 +248,38 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
         lines += ["", f"Soak: plain `offboardd run` at {int(soaked['soak_rate_hz'])} Hz hovering for {B.fmt(soaked['soak_minutes'], 1)} min: "
                   f"RSS {B.fmt(soaked['soak_rss_start_mb'], 1)} MB at start, {B.fmt(soaked['soak_rss_1min_mb'], 1)} MB after 1 min, "
                   f"{B.fmt(soaked['soak_rss_end_mb'], 1)} MB at the end (peak {B.fmt(soaked['soak_peak_rss_mb'], 1)} MB); "
-                  f"slope after the first minute {B.fmt(soaked['soak_slope_kb_per_min'], 1)} kB/min; CPU {B.fmt(soaked['soak_cpu_pct'], 1)} %."]
+                  f"slope after the first minute {B.fmt(soaked['soak_slope_kb_per_min'], 1)} kB/min; CPU {B.fmt(soaked['soak_cpu_pct'], 1)} %; "
+                  f"engaged at the end: {'yes' if soaked.get('soak_engaged_at_end') else 'no'}"
+                  + (f" (state {soaked['soak_state_at_end']}, last failsafe {soaked.get('soak_last_failsafe')})" if not soaked.get('soak_engaged_at_end') and 'soak_state_at_end' in soaked else "")
+                  + f"; failsafes during the soak: {B.fmt(soaked.get('soak_failsafes', math.nan), 0)} ({soaked.get('soak_failsafe_reasons', '?')}), "
+                  f"sim slips {B.fmt(soaked.get('soak_sim_slips', math.nan), 0)}. No fault is injected in the soak: a failsafe there is "
+                  "the host starving the daemon or the sim (position_stale = no position sample for 0.3 s)."]
     lines += ["", "Targets (100 Hz): p99 jitter < 1 ms, end-to-end p99 < 5 ms, < 10 % of one core, flat memory.", ""]
     r100 = per_rate.get(100.0)
     notes = []
     if r100:
         if not r100.get("jitter_p99_ms", math.inf) < 1.0:
-            notes.append(f"- p99 jitter at 100 Hz is {B.fmt(r100.get('jitter_p99_ms'), 2)} ms: NOT met. The loop is an asyncio "
-                         "sleep to an absolute deadline on a 2-core host shared with other runs (load average in the table); "
-                         "the wake-up lateness is the event loop's and the scheduler's, not the control law's (tick p99 "
-                         f"{B.fmt(r100.get('tick_p99_ms'), 2)} ms).")
+            notes.append(f"- p99 jitter at 100 Hz is {B.fmt(r100.get('jitter_p99_ms'), 2)} ms: NOT met. The p50 (~1 ms) is asyncio's "
+                         "own: its epoll selector rounds a timeout up to whole milliseconds, so a sleep to the deadline wakes up "
+                         "to 1 ms late even on an idle host. The tail is scheduling on the loaded 2-core host (load average in "
+                         "the table) and the GIL shared with MAVSDK's callback threads: the tick's own run time p99 is "
+                         f"{B.fmt(r100.get('tick_p99_ms'), 2)} ms while one control-law update is a few hundred us "
+                         "(bench/controller_step.py), i.e. the tick is preempted. Fix to try: sleep to ~1.5 ms before the "
+                         "deadline, then a short busy wait; rerun on a quiet host.")
         if not r100.get("e2e_p99_ms", math.inf) < 5.0:
-            notes.append(f"- end-to-end p99 at 100 Hz is {B.fmt(r100.get('e2e_p99_ms'), 2)} ms: NOT met. It is the sample waiting "
-                         "for the next tick (up to one period, 10 ms at 100 Hz: the loop is clocked, not triggered by the "
-                         "sample) plus MAVSDK's receive and send threads; see state age.")
+            notes.append(f"- end-to-end p99 at 100 Hz is {B.fmt(r100.get('e2e_p99_ms'), 2)} ms (p50 {B.fmt(r100.get('e2e_p50_ms'), 2)}): "
+                         "NOT met. The loop is clocked, not triggered by the sample: a sample waits for the next tick "
+                         f"(state age p50 {B.fmt(r100.get('state_age_p50_ms'), 2)} / p99 {B.fmt(r100.get('state_age_p99_ms'), 2)} ms; "
+                         "at 50 Hz the sample stream and the loop run at the same rate with a fixed, arbitrary phase, so "
+                         "every sample waits about the same), plus the uplink tail (vehicle -> MAVSDK callback p99 "
+                         f"{B.fmt(r100.get('uplink_p99_ms'), 2)} ms: MAVSDK's receive thread behind the GIL on a busy host). "
+                         "The downlink (tick -> vehicle) is well under 1 ms at p50. A tick triggered by, or phase-locked to, "
+                         "the ODOMETRY arrival would remove most of the wait.")
         if not r100.get("cpu_pct", math.inf) < 10.0:
-            notes.append(f"- CPU at 100 Hz is {B.fmt(r100.get('cpu_pct'), 1)} % of one core: NOT met (idle-connected "
-                         f"{B.fmt(r100.get('idle_cpu_pct'), 1)} %: MAVSDK's threads and the telemetry decoding at the requested "
-                         "rates are most of it).")
+            notes.append(f"- CPU at 100 Hz is {B.fmt(r100.get('cpu_pct'), 1)} % of one core: NOT met. Idle-connected (no control "
+                         f"law, no setpoints) is already {B.fmt(r100.get('idle_cpu_pct'), 1)} %: MAVSDK's threads and the decoding "
+                         "of telemetry requested at the loop rate (ODOMETRY and ATTITUDE_QUATERNION at 100 Hz, each decoded "
+                         "from JSON in Python) are most of it; the law itself is the difference.")
     if soaked and abs(soaked["soak_slope_kb_per_min"]) > 100.0:
         notes.append(f"- memory is not flat: {B.fmt(soaked['soak_slope_kb_per_min'], 1)} kB/min after the first minute.")
     lines += notes or ["- all targets met in this run."]
@@ -271,6 +292,29 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
     return "\n".join(lines)
 
 
+def parse_output(text: str) -> tuple[dict[float, dict[str, float]], dict[str, float] | None, str]:
+    per: dict[float, dict[str, float]] = {}
+    soaked = None
+    cmd = ""
+    for line in text.splitlines():
+        name, _, rest = line.partition(" ")
+        if name == "command":
+            cmd = rest.strip()
+            continue
+        figs = {}
+        for kv in rest.split():
+            k, _, v = kv.partition("=")
+            try:
+                figs[k] = float(v)
+            except ValueError:
+                pass
+        if name.startswith("runtime_") and name.endswith("hz"):
+            per[float(name[len("runtime_"):-2])] = figs
+        elif name == "runtime_soak":
+            soaked = figs
+    return per, soaked, cmd
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rates", default="50,100,250", help="control rates, Hz (comma separated)")
@@ -278,12 +322,18 @@ def main() -> int:
     ap.add_argument("--idle-seconds", type=float, default=20.0, help="idle-connected window per rate, s")
     ap.add_argument("--soak-minutes", type=float, default=0.0, help="RSS soak at 100 Hz, minutes (0 = none)")
     ap.add_argument("--write-docs", action="store_true", help="replace the runtime section of docs/BENCHMARKS.md")
+    ap.add_argument("--from-output", metavar="FILE", help="measure nothing: rewrite the docs section from this script's saved output")
     args = ap.parse_args()
+    if args.from_output:
+        per, soaked, cmd = parse_output(open(args.from_output).read())
+        B.write_section("runtime", docs_section(args, per, soaked, cmd or "(from saved output)"))
+        return 0
     rates = [float(r) for r in args.rates.split(",") if r.strip()]
     for r in rates:
         if not 10.0 <= r <= 250.0:
             ap.error(f"--rates: {r} outside the daemon's 10..250 Hz")
     per_rate: dict[float, dict[str, float]] = {}
+    print("command /work/venv/bin/python bench/runtime.py " + " ".join(sys.argv[1:]), flush=True)
     for r in rates:
         res = run_rate(r, args.seconds, args.idle_seconds, None)
         per_rate[r] = res
