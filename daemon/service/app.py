@@ -111,6 +111,7 @@ class App:
         self.source: Source | None = None
         self.virtual_sticks: Sticks = CENTRE
         self.sticks_virtual = False
+        self.sticks_expires_mono = math.inf  # virtual sticks fall back to centre (hold) after this
         self.last_out: ControlOutput | None = None
         self.last_state: VehicleState | None = None
         self.last_snap: tm.Snapshot | None = None
@@ -357,6 +358,11 @@ class App:
             s = tm.sticks_from_rc(snap.rc_fields, self.rc_map)
             if s is not None:
                 return s
+        # Virtual sticks are a stream (a joystick client sends them continuously): a client
+        # that stops must not leave them deflected. After the TTL they centre, which holds.
+        if self.virtual_sticks != CENTRE and time.monotonic() > self.sticks_expires_mono:
+            log.warning("sticks_expired", ttl_s=self.cfg.failsafe.setpoint_ttl_s, sticks=dataclasses.astuple(self.virtual_sticks))
+            self.virtual_sticks = CENTRE
         return self.virtual_sticks
 
     def _sticks_from_rc(self) -> bool:
@@ -652,6 +658,7 @@ class App:
         if isinstance(cmd, C.SticksCmd):
             self.virtual_sticks = Sticks(cmd.roll, cmd.pitch, cmd.yaw, cmd.throttle)
             self.sticks_virtual = True
+            self.sticks_expires_mono = time.monotonic() + self.cfg.failsafe.setpoint_ttl_s
             return True, self.status()
         if isinstance(cmd, (C.Hold, C.Land)) and not self.sv.commanding:
             return self._px4_command("hold" if isinstance(cmd, C.Hold) else "land")

@@ -4,6 +4,7 @@ and an invalid estimate, through real mavsdk and the simulated vehicle."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 
@@ -13,6 +14,32 @@ from daemon.service import supervisor as S
 from tests.service.harness import HOLD, daemon_with_sim, dist
 
 pytestmark = pytest.mark.timeout(300)
+
+
+class StickClient:
+    """Virtual sticks as a joystick client sends them: repeated (5 Hz), since they expire."""
+
+    def __init__(self, h):
+        self.h = h
+        self.task = None
+
+    async def set(self, roll=0.0, pitch=0.0, yaw=0.0, throttle=0.5):
+        await self.stop()
+        await self.h.ok("sticks", roll=roll, pitch=pitch, yaw=yaw, throttle=throttle)
+
+        async def again():
+            while True:
+                await asyncio.sleep(0.2)
+                await self.h.ok("sticks", roll=roll, pitch=pitch, yaw=yaw, throttle=throttle)
+
+        self.task = asyncio.create_task(again())
+
+    async def stop(self):
+        if self.task is not None:
+            self.task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self.task
+            self.task = None
 
 
 async def _engage(h, mode):
@@ -58,18 +85,20 @@ def test_stick_modes_and_pilot_takeover():
             p0 = (await h.truth())["pos_ned"]
             p1 = (await h.sleep_sim(2.0))["pos_ned"]
             assert dist(p0, p1) < 0.3
-            await h.ok("sticks", roll=0.0, pitch=0.5, yaw=0.0, throttle=0.5)
+            sticks = StickClient(h)
+            await sticks.set(pitch=0.5)
             await h.wait_truth(lambda t: t["pos_ned"][0] > p1[0] + 1.5, 6.0)
-            await h.ok("sticks", roll=0.0, pitch=0.0, yaw=0.0, throttle=0.5)
+            # the client stops sending: the sticks expire to centre and the vehicle stops
+            await sticks.stop()
             tr = await h.wait_truth(lambda t: math.hypot(t["vel_ned"][0], t["vel_ned"][1]) < 0.2, 8.0)
             assert abs(tr["pos_ned"][2] - p1[2]) < 0.4  # altitude held throughout
 
             # ALTCTL: throttle up climbs, centre holds the altitude
             await _engage(h, "ALTCTL")
             d0 = (await h.truth())["pos_ned"][2]
-            await h.ok("sticks", roll=0.0, pitch=0.0, yaw=0.0, throttle=0.8)
+            await sticks.set(throttle=0.8)
             await h.wait_truth(lambda t: t["pos_ned"][2] < d0 - 0.8, 6.0)
-            await h.ok("sticks", roll=0.0, pitch=0.0, yaw=0.0, throttle=0.5)
+            await sticks.set(throttle=0.5)
             await h.wait_truth(lambda t: abs(t["vel_ned"][2]) < 0.15, 6.0)
             d1 = (await h.sleep_sim(1.0))["pos_ned"][2]
             d2 = (await h.sleep_sim(1.5))["pos_ned"][2]
@@ -77,8 +106,9 @@ def test_stick_modes_and_pilot_takeover():
 
             # MANUAL: roll stick tilts the vehicle; briefly, then back to POSCTL
             await _engage(h, "MANUAL")
-            await h.ok("sticks", roll=0.3, pitch=0.0, yaw=0.0, throttle=0.5)
+            await sticks.set(roll=0.3)
             tr = await h.wait_truth(lambda t: t["euler_deg"][0] > 5.0, 3.0)
+            await sticks.stop()
             await _engage(h, "POSCTL")
             tr = await h.wait_truth(lambda t: math.hypot(*t["vel_ned"]) < 0.3, 10.0)
             assert not tr["crashed"]
