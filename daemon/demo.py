@@ -44,8 +44,8 @@ about 10 samples/s), summary.json, the daemon's ULog flight log (offboardd-*.ulg
 daemon records one, and PNG plots when matplotlib is installed (pip install 'offboardd[plot]').
 
 demo exit status: 0 the vehicle landed and disarmed, no crash, no failsafe; 1 the flight
-went wrong (the summary says how); 69 the simulator or the daemon did not start or connect;
-130 interrupted."""
+went wrong (the summary says how); 69 the simulator or the daemon did not start, connect or
+answer; 70 a bug in the demo; 73 cannot create --output-dir; 130 interrupted."""
 
 # model -> the built-in gain profile tuned for it (daemon/profiles/)
 PROFILE_FOR_MODEL = {"sihsim_quadx": "sim", "x500": "sim_x500"}
@@ -73,7 +73,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="sihsim_quadx", choices=sorted(PROFILE_FOR_MODEL),
                    help="simulated vehicle (default sihsim_quadx, PX4's SIH quadrotor X); flown with the matching profile")
     p.add_argument("--seed", type=int, default=0, help="simulator random seed (sensor noise, estimator wander); default 0")
-    p.add_argument("--alt", type=_positive, default=2.5, metavar="M", help="take-off altitude, m (default 2.5)")
+    p.add_argument("--alt", type=_positive, default=2.0, metavar="M", help="take-off altitude, m (default 2)")
     p.add_argument("--side", type=_positive, default=3.0, metavar="M", help="side of the square, m (default 3)")
     p.add_argument("--keep", action="store_true",
                    help="after landing, keep the simulator and the daemon running (print how to reach them) until Ctrl-C")
@@ -358,6 +358,14 @@ def fly(f: Flight, alt_m: float, side_m: float) -> dict[str, Any]:
             lambda tr, st: f"descending: {_alt(tr, ground[2]):4.2f} m   vehicle {tr['mode']}, armed {tr['armed']}")
     tr = f.truth
     pr.phase(f"landed and disarmed ({math.dist(tr['pos_ned'][:2], ground[:2]):.2f} m from the take-off point)")
+    # the daemon lets go once the (1 Hz) heartbeat shows the disarm; its flight log ends there
+    try:
+        f.until("landed", lambda tr, st: st.get("state") in ("released", "standby"), 5.0, "release after the disarm",
+                lambda tr, st: f"waiting for the daemon to release the vehicle: {st.get('state')}")
+        pr.phase(f"the daemon released the vehicle ({f.state.get('released_by') or f.state.get('state')})")
+    except DemoError as exc:
+        pr.phase(f"note: {exc}")
+    tr = f.truth
     return {
         "landed": bool(tr["on_ground"]),
         "disarmed": not tr["armed"],
@@ -485,7 +493,22 @@ def main(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             pr.phase("interrupted: stopping the daemon and the simulator")
             return 130
+        except Exception as exc:
+            from daemon.ctl import DaemonUnreachable
+            from daemon.sim.testing import SimError
+
+            if isinstance(exc, (DaemonUnreachable, SimError)):
+                pr.phase(f"FAILED: lost the {'daemon' if isinstance(exc, DaemonUnreachable) else 'simulator'}: {exc}")
+                code = exitcodes.UNAVAILABLE
+            else:  # a bug in the demo: say so, still clean up
+                import traceback
+
+                traceback.print_exc()
+                pr.phase(f"FAILED: internal error {exc!r}")
+                code = exitcodes.SOFTWARE
         if args.keep and sim is not None and daemon is not None and daemon.proc.poll() is None:
+            if "max_tracking_error_m" in figures:
+                print("\n".join(summary_lines(figures)), flush=True)
             _keep_running(sim, daemon, pr)
     except KeyboardInterrupt:
         pr.phase("interrupted: stopping the daemon and the simulator")
@@ -540,9 +563,12 @@ def _keep_running(sim: Any, d: Daemon, pr: Progress) -> None:
           f"    offboardd ctl --socket {d.sock} land\n"
           f"  (MAVLink for a ground station: {sim.gcs_url or 'off'}; daemon log {d.log_path})\n"
           "  Ctrl-C stops both.", flush=True)
-    while d.proc.poll() is None and sim.alive():
-        time.sleep(0.5)
-    pr.phase("the daemon or the simulator exited")
+    try:
+        while d.proc.poll() is None and sim.alive():
+            time.sleep(0.5)
+        pr.phase("the daemon or the simulator exited")
+    except KeyboardInterrupt:  # the way out of --keep: not a failure of the flight
+        pr.phase("stopping the daemon and the simulator")
 
 
 def _outputs(out: Path, flight: Flight, figures: dict[str, Any], args: argparse.Namespace, pr: Progress, code: int) -> None:
