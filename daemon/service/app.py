@@ -299,13 +299,13 @@ class App:
 
     def _vehicle_state(self, snap: tm.Snapshot) -> VehicleState | None:
         od = snap.odom
+        self._reset_jump_m = 0.0
         if od is None or snap.q_ned_frd is None:
             return None
         pos = np.array(od.pos_ned, dtype=float)
         if not self._pos_valid(snap):
             pos = np.full(3, np.nan)
         # estimator reset: how far the estimate jumped (beyond what the velocity explains)
-        self._reset_jump_m = 0.0
         prev = self._prev_odom
         if prev is not None and od is not prev and od.reset_counter != prev.reset_counter:
             dt = max(0.0, od.t_s - prev.t_s) if math.isfinite(od.t_s - prev.t_s) else 0.0
