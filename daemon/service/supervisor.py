@@ -516,7 +516,8 @@ def _tick_engaged(sv: Supervisor, obs: Observation, now_s: float, actions: list[
     if f is not None:
         return _enter_failsafe(sv, f, obs.pos_valid, now_s, actions)
     sv = replace(sv, tracking_bad_since_s=tracking)
-    if obs.rc_mode is not None and obs.rc_mode != sv.rc_mode and obs.rc_mode != sv.mode:
+    # the switch acts when it is moved; its first reading (RC just came on) is only a baseline
+    if obs.rc_mode is not None and sv.rc_mode is not None and obs.rc_mode != sv.rc_mode and obs.rc_mode != sv.mode:
         actions.append(SetMode(sv.mode, obs.rc_mode))
         actions.append(Log("mode_change", "info", {"from": sv.mode.name if sv.mode else None, "to": obs.rc_mode.name, "by": "rc_switch"}))
         sv = replace(sv, mode=obs.rc_mode)

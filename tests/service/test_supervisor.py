@@ -371,6 +371,14 @@ def test_mode_switch_by_command_is_bumpless_and_keeps_engaged():
     assert not r.kinds(S.StartOffboard) and not r.kinds(S.ResetController)
 
 
+def test_rc_switch_first_reading_is_a_baseline():
+    r = Run().engaged(Mode.OFFBOARD)
+    r.tick(flight_mode="OFFBOARD", streaming=True, rc_mode=Mode.ALTCTL)  # RC comes on
+    assert r.sv.mode == Mode.OFFBOARD and not r.kinds(S.SetMode)
+    r.tick(flight_mode="OFFBOARD", streaming=True, rc_mode=Mode.POSCTL)  # moved
+    assert r.sv.mode == Mode.POSCTL
+
+
 def test_mode_switch_by_rc_channel_on_change_only():
     r = Run().engaged(Mode.OFFBOARD)
     r.tick(flight_mode="OFFBOARD", streaming=True, rc_mode=Mode.OFFBOARD)
