@@ -606,7 +606,7 @@ def _outputs(out: Path, flight: Flight, figures: dict[str, Any], args: argparse.
     if logs:
         print(f"  {logs[-1].name:<21} the daemon's ULog flight log (offboardd plot / replay; PX4's pyulog reads it)")
     else:
-        print("  (no ULog flight log: this daemon build does not record one yet)")
+        print("  (no ULog flight log: the daemon writes one per engagement, to log.flight_log_dir)")
     print("  track.csv             ground truth, ~10 samples/s;  summary.json")
     for p in plots:
         print(f"  {Path(p).name:<21} plot")
