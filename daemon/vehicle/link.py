@@ -37,9 +37,9 @@ import structlog
 
 from mavsdk.component_type import ComponentType
 from mavsdk.mavsdk import Configuration, Mavsdk
-from mavsdk.plugins.action import Action, ActionResult
+from mavsdk.plugins.action import Action
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
-from mavsdk.plugins.offboard import Attitude, Offboard, OffboardError, OffboardResult
+from mavsdk.plugins.offboard import Attitude, Offboard, OffboardError
 from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import Telemetry
 
