@@ -505,8 +505,10 @@ def build(v: Vehicle, link: MavlinkLink, name: str) -> Any | None:
         return mav.rc_channels_encode(ms, n, *ch, 255)
     if name == "HIGHRES_IMU":
         tr = v.tr()
-        acc_ned = np.asarray(getattr(tr, "acc_ned", np.zeros(3)), dtype=float)
-        f_body = quat_rotate_inv(np.asarray(tr.q_ned_frd, dtype=float), acc_ned - np.array([0.0, 0.0, GRAVITY]))
+        f_body = getattr(tr, "accel_frd", None)  # the specific force an accelerometer reads
+        if f_body is None:
+            acc_ned = np.asarray(getattr(tr, "acc_ned", np.zeros(3)), dtype=float)
+            f_body = quat_rotate_inv(np.asarray(tr.q_ned_frd, dtype=float), acc_ned - np.array([0.0, 0.0, GRAVITY]))
         w = np.asarray(tr.omega_frd, dtype=float)
         r = v.rng
         moving = float(getattr(tr, "thrust", 0.0) or 0.0) > 0.0

@@ -58,6 +58,8 @@ def test_default_rates_match_px4_sitl() -> None:
         stamps: dict[str, list[float]] = defaultdict(list)
         counts: dict[str, int] = defaultdict(int)
         senders = set()
+        last: dict[str, object] = {}
+        zacc: list[float] = []
         t_start = sim.control.truth()["t_s"]
         window_s = 6.0
         wall_end = time.monotonic() + 40
@@ -74,6 +76,10 @@ def test_default_rates_match_px4_sitl() -> None:
             name = m.get_type()
             senders.add((m.get_srcSystem(), m.get_srcComponent()))
             counts[name] += 1
+            if name in ("HEARTBEAT", "SYS_STATUS", "HIGHRES_IMU"):
+                last[name] = m
+                if name == "HIGHRES_IMU":
+                    zacc.append(m.zacc)
             for field, scale in TIME_FIELD.items():
                 if name != "HOME_POSITION" and hasattr(m, field):
                     stamps[name].append(getattr(m, field) * scale)
@@ -84,6 +90,14 @@ def test_default_rates_match_px4_sitl() -> None:
         sock.close()
     sim_window = t_end - t_start
     assert senders == {(1, 1)}
+    # contents as PX4 sends them, on the ground in Hold, disarmed
+    hb = last["HEARTBEAT"]
+    assert (hb.autopilot, hb.type, hb.custom_mode) == (12, 2, 0x03040000)
+    assert hb.base_mode & 1 and not hb.base_mode & 128 and hb.system_status == 3  # STANDBY
+    ss = last["SYS_STATUS"]
+    for bit in (0x1, 0x2, 0x4, 0x20, 0x10000000):  # gyro, accel, mag, GPS, pre-arm checks
+        assert ss.onboard_control_sensors_present & bit and ss.onboard_control_sensors_health & bit, hex(bit)
+    assert abs(sum(zacc) / len(zacc) + 9.81) < 0.05  # the accelerometer reads -g sitting still
     report = []
     for name in COMPARED:
         want = ref[name]
