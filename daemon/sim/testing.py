@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import select
 import signal
 import socket
@@ -34,19 +35,35 @@ class SimError(RuntimeError):
     """The simulated vehicle failed to start, died, or refused a control request."""
 
 
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            lo, hi = (int(x) for x in f.read().split())
+        return lo, hi
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
 def free_udp_port() -> int:
-    """A UDP port that nobody on this host has bound right now (both loopback and any)."""
-    for _ in range(50):
+    """A UDP port nobody has bound now, chosen BELOW the kernel's ephemeral range.
+
+    The sims bind their own sockets to port 0 (ephemeral), and MAVSDK binds its udpin port
+    with address reuse; a port from outside the ephemeral range can therefore never be handed
+    to another sim between our choice and MAVSDK's bind."""
+    lo_eph, _ = _ephemeral_range()
+    lo, hi = 20000, max(20001, min(lo_eph, 65536) - 1)
+    rng = random.Random()  # not the tests' seeded generator
+    for _ in range(200):
+        port = rng.randrange(lo, hi)
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            s.bind(("0.0.0.0", 0))
-            port = s.getsockname()[1]
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            continue
         finally:
             s.close()
-        if port < 20000:
-            continue  # keep clear of PX4's well-known ports and a real SITL's
         return port
-    raise SimError("no free UDP port found")
+    raise SimError("no free UDP port found in 20000..%d" % hi)
 
 
 class SimClient:
