@@ -320,6 +320,18 @@ class Commander:
         self._event(t_s, "disarmed", reason=reason)
         self._statustext(6, f"Disarmed by {reason}")
 
+    def terminate(self, t_s: float) -> int:
+        """MAV_CMD_DO_FLIGHTTERMINATION: motors off now, wherever the vehicle is."""
+        self._do_disarm(t_s, reason="flight termination")
+        return ACCEPTED
+
+    def battery_emergency(self, t_s: float, remaining: float) -> None:
+        """COM_LOW_BAT_ACT at the emergency level: land (once; the runner checks the level)."""
+        if self.armed and self.failsafe is None:
+            self._event(t_s, "failsafe", reason="battery", action="land", remaining=round(remaining, 3))
+            self._statustext(2, "Failsafe activated: battery emergency, landing")
+            self._enter_failsafe(t_s, "battery", "land")
+
     def set_mode(self, t_s: float, nav: Nav, source: str = "command") -> int:
         """A mode request (DO_SET_MODE, the pilot's switch, stick override)."""
         if nav == Nav.OFFBOARD and not self.offboard_streaming(t_s):

@@ -172,6 +172,7 @@ class Vehicle(Protocol):
     def tr(self) -> Any: ...  # the quad's truth, once per step
     def statustext(self, severity: int, text: str) -> None: ...
     def all_links(self) -> list["MavlinkLink"]: ...
+    def manual_control(self, msg: Any) -> None: ...  # MANUAL_CONTROL (a MAVLink joystick)
 
 
 # ------------------------------------------------------------------------------ faults
@@ -667,7 +668,7 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
         if msg.tc1 == 0:
             link.send(link.mav.timesync_encode(int(t * 1e9), msg.ts1))
     elif name == "MANUAL_CONTROL":
-        v.manual_control(msg)  # type: ignore[attr-defined]
+        v.manual_control(msg)
 
 
 def _int(x: float, default: int = 0) -> int:
@@ -709,9 +710,7 @@ def _command_inner(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
     elif cmd == C.MAV_CMD_NAV_LOITER_UNLIM:
         res = c.hold(t)
     elif cmd == C.MAV_CMD_DO_FLIGHTTERMINATION:
-        if p1 > 0.5:
-            c._do_disarm(t, reason="flight termination")
-        res = cmdr.ACCEPTED
+        res = c.terminate(t) if p1 > 0.5 else cmdr.ACCEPTED
     elif cmd == C.MAV_CMD_SET_MESSAGE_INTERVAL:
         res = link.set_interval(_int(p1, -1), p2 if math.isfinite(p2) else 0.0, t)
     elif cmd == C.MAV_CMD_GET_MESSAGE_INTERVAL:

@@ -125,10 +125,8 @@ class Autopilot:
         # PX4 COM_LOW_BAT_ACT 3: land at the emergency level (BAT_EMERGEN_THR)
         c.battery_dead = self.battery_remaining <= self.params.f("BAT_EMERGEN_THR")
         c.ensure_home(t)
-        if c.battery_dead and c.armed and c.failsafe is None and self.params.i("COM_LOW_BAT_ACT") in (2, 3):
-            c._event(t, "failsafe", reason="battery", action="land", remaining=round(self.battery_remaining, 3))
-            self.statustext(2, "Failsafe activated: battery emergency, landing")
-            c._enter_failsafe(t, "battery", "land")
+        if c.battery_dead and self.params.i("COM_LOW_BAT_ACT") in (2, 3):
+            c.battery_emergency(t, self.battery_remaining)
         c.update(t)
         self.quad.step()
         self._step += 1
