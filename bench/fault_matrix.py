@@ -26,6 +26,7 @@ from tests.reliability.matrix import ROWS, Result, Row, run_rows_sync  # noqa: E
 
 DOC = os.path.join(ROOT, "docs", "RELIABILITY.md")
 SOAK_START, SOAK_END = "<!-- soak:start -->", "<!-- soak:end -->"
+NOTES_START, NOTES_END = "<!-- notes:start -->", "<!-- notes:end -->"  # hand-written findings, kept
 
 
 def _cell(s: str) -> str:
@@ -38,7 +39,7 @@ def verdict(r: Result) -> str:
     return "pass" if r.passed else "**FAIL**"
 
 
-def render(results: list[tuple[Row, Result]], wall_s: float, soak_section: str) -> str:
+def render(results: list[tuple[Row, Result]], wall_s: float, soak_section: str, notes_section: str = "") -> str:
     when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     passed = sum(r.passed for _, r in results)
     failed = sum(r.injected and not r.passed for _, r in results)
@@ -79,6 +80,7 @@ def render(results: list[tuple[Row, Result]], wall_s: float, soak_section: str) 
     out += ["", "## Failed rows", ""]
     fails = [(row, r) for row, r in results if r.injected and not r.passed]
     out += [f"- `{row.name}` ({row.fault}): {r.detail}" for row, r in fails] or ["- none"]
+    out += ["", notes_section.strip() if notes_section.strip() else f"{NOTES_START}\n{NOTES_END}"]
     out += [
         "",
         "## Hostile input (tests/reliability)",
@@ -101,12 +103,12 @@ def render(results: list[tuple[Row, Result]], wall_s: float, soak_section: str) 
     return "\n".join(out)
 
 
-def existing_soak_section() -> str:
+def existing_section(start: str, end: str) -> str:
     try:
         text = open(DOC).read()
     except OSError:
         return ""
-    m = re.search(re.escape(SOAK_START) + r".*?" + re.escape(SOAK_END), text, re.S)
+    m = re.search(re.escape(start) + r".*?" + re.escape(end), text, re.S)
     return m.group(0) if m else ""
 
 
@@ -125,6 +127,9 @@ def main() -> int:
     if unknown:
         print(f"unknown rows: {', '.join(sorted(unknown))}", file=sys.stderr)
         return 64
+    from daemon.logging_setup import setup_logging
+
+    setup_logging(level="error", fmt="console", stream=sys.stderr)  # the in-process daemons' own logs
     t0 = time.monotonic()
 
     def show(row: Row, r: Result) -> None:
@@ -136,7 +141,7 @@ def main() -> int:
     if not args.no_write and not args.only:
         os.makedirs(os.path.dirname(DOC), exist_ok=True)
         with open(DOC, "w") as f:
-            f.write(render(results, wall, existing_soak_section()))
+            f.write(render(results, wall, existing_section(SOAK_START, SOAK_END), existing_section(NOTES_START, NOTES_END)))
         print(f"wrote {DOC}", file=sys.stderr)
     passed = sum(r.passed for _, r in results)
     failed = sum(r.injected and not r.passed for _, r in results)

@@ -494,9 +494,9 @@ async def row_battery() -> Result:
         dt = await reach_mode(h, (LAND,), t0, 8.0, track)
         tr = await until_truth(h, lambda t: t["on_ground"], 40.0, track)
         check(tr is not None, "never landed")
-        reason = failsafe_reason(h)
+        reason = failsafe_reason(h) or f"released: {h.app.sv.released_by}"
         await daemon_alive(h)
-        return Result(True, dt, f"landed; daemon reason {reason} (PX4's own battery failsafe may act first)", (reason,) if reason else ())
+        return Result(True, dt, f"landed; daemon: {reason} (PX4's own battery failsafe acts first at BAT_EMERGEN_THR)", (reason,))
 
     return await body()
 
@@ -505,14 +505,11 @@ async def row_motor_failure() -> Result:
     async with daemon_with_sim() as h:
         tr = await hover(h)
         track = Track(p0=list(tr["pos_ned"]))
-        t0 = tr["t_s"]
         await h.inject("motor_fail", motor=0)
         await until_truth(h, lambda t: t["on_ground"] or t["crashed"], 10.0, track)
         await h.until_state(lambda a: not a.sv.commanding, 5.0)
         reason = failsafe_reason(h) or h.app.sv.released_by
         await daemon_alive(h)
-        fs = h.app.sv.last_failsafe
-        t_fs = (fs.t_s - h.app.sv.since_s) if fs else None
         return Result(True, None, f"quad on 3 motors cannot fly: ground truth crashed={track.crashed} (physics, not judged); "
                       f"daemon stopped commanding ({h.app.sv.state.value}, {reason}), still running", (str(reason),))
 
@@ -682,7 +679,7 @@ ROWS: tuple[Row, ...] = (
     Row("estimate_invalid", "estimate invalid", "sim estimate_invalid (estimator declares position invalid; PX4 then stops LOCAL_POSITION_NED)",
         "failsafe with action Land; the vehicle leaves OFFBOARD and comes down (Land, or PX4's own failsafe without a position) and lands without a crash", 1.5,
         row_estimate_invalid),
-    Row("telemetry_delay_200ms", "telemetry delayed 200 ms", "sim link_delay delay_s=0.2 for 10 s",
+    Row("telemetry_delay_200ms", "telemetry delayed 200 ms", "sim link_delay delay_s=0.2 for 10 s (the sim delays both directions: 0.4 s round trip)",
         "keeps flying OFFBOARD within 0.5 m (or fails safe to Hold); no crash", None, _keeps_flying("link_delay", {"delay_s": 0.2}, 10.0, 0.5)),
     Row("packet_loss_20", "packet loss 20 %", "sim packet_loss pct=20 each way for 10 s",
         "keeps flying within 0.5 m (or fails safe to Hold); no crash", None, _keeps_flying("packet_loss", {"pct": 20.0}, 10.0, 0.5)),
