@@ -39,7 +39,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         app = App(cfg, path, socket_path=args.socket, overrides={"profile": args.profile, "url": args.connect})
         return asyncio.run(app.run())
-    except RuntimeError as e:  # e.g. another daemon on the socket
+    except (RuntimeError, OSError) as e:  # another daemon on the socket, no permission for its directory
         print(f"offboardd run: {e}", file=sys.stderr)
         return exitcodes.UNAVAILABLE
     except KeyboardInterrupt:

@@ -150,11 +150,6 @@ class Vehicle:
         _route_mavsdk_log()
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._sdk = Mavsdk(cfg)
-        url = self.cfg.url
-        res = await self._param_pool.run(self._sdk.add_any_connection, url)
-        if getattr(res, "name", str(res)) != "SUCCESS":
-            raise CommandError(f"connect {url}", getattr(res, "name", str(res)))
-        log.info("vehicle_listening", url=url)
         self._task = asyncio.create_task(self._find_autopilot(), name="vehicle-connect")
 
     async def close(self) -> None:
@@ -175,6 +170,19 @@ class Vehicle:
 
     async def _find_autopilot(self) -> None:
         assert self._sdk and self._loop
+        backoff = 0.5
+        url = self.cfg.url
+        # The connection itself may fail (a serial adapter not enumerated yet, a port in use):
+        # retried with the same backoff as a missing autopilot.
+        while True:
+            res = await self._param_pool.run(self._sdk.add_any_connection, url)
+            name = getattr(res, "name", str(res))
+            if name == "SUCCESS":
+                log.info("vehicle_listening", url=url)
+                break
+            log.warning("connection_failed", url=url, result=name, retry_in_s=backoff)
+            await asyncio.sleep(backoff)
+            backoff = min(backoff * 2, self.cfg.retry_backoff_max_s)
         backoff = 0.5
         while self._system is None:
             fut: asyncio.Future = self._loop.create_future()

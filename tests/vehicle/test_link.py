@@ -169,3 +169,16 @@ def test_waits_for_an_autopilot_with_backoff():
             await v.close()
 
     run(main())
+
+
+def test_connection_that_cannot_open_is_retried_not_fatal():
+    async def main():
+        v = Vehicle(LinkConfig(url="serial:///dev/does-not-exist-offboardd:57600", system_timeout_s=0.5, retry_backoff_max_s=0.5))
+        await v.start()  # does not raise: the connection is retried in the background
+        try:
+            await asyncio.sleep(1.2)
+            assert not v.connected and v._task is not None and not v._task.done()
+        finally:
+            await v.close()
+
+    run(main())
