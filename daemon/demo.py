@@ -604,7 +604,7 @@ def _outputs(out: Path, flight: Flight, figures: dict[str, Any], args: argparse.
     print(f"files in {out}/:")
     print(f"  daemon.log            the daemon's JSON log ({len(ev)} events)")
     if logs:
-        print(f"  {logs[-1].name:<21} the daemon's ULog flight log (offboardd plot / replay; PX4's pyulog reads it)")
+        print(f"  {logs[-1].name}\n                        the daemon's ULog flight log (offboardd plot / offboardd replay)")
     else:
         print("  (no ULog flight log: the daemon writes one per engagement, to log.flight_log_dir)")
     print("  track.csv             ground truth, ~10 samples/s;  summary.json")
