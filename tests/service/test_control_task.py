@@ -48,11 +48,11 @@ def test_p99():
 def test_watchdog_trips_once_per_stall_only_when_armed():
     tripped = []
     armed = [True]
-    wd = Watchdog(0.05, lambda s: tripped.append(s), lambda: armed[0], poll_s=0.005)
+    wd = Watchdog(0.3, lambda s: tripped.append(s), lambda: armed[0], poll_s=0.005)  # 0.3 s: no false trip on a busy host
     wd.start()
     try:
         # beating: no trip
-        end = time.monotonic() + 0.2
+        end = time.monotonic() + 0.5
         while time.monotonic() < end:
             wd.beat()
             time.sleep(0.005)
@@ -61,14 +61,14 @@ def test_watchdog_trips_once_per_stall_only_when_armed():
         done = threading.Event()
         while not tripped and not done.wait(0.01):
             pass
-        assert len(tripped) == 1 and tripped[0] > 0.05
-        time.sleep(0.1)
+        assert len(tripped) == 1 and tripped[0] > 0.3
+        time.sleep(0.4)
         assert len(tripped) == 1, "latched until the loop beats again"
         assert wd.take() is not None and wd.take() is None
         # not commanding: a stall is not acted on
         armed[0] = False
         wd.beat()
-        time.sleep(0.15)
-        assert len(tripped) == 1
+        time.sleep(0.6)
+        assert len(tripped) == 1 and wd.take() is None
     finally:
         wd.stop()
