@@ -285,6 +285,7 @@ def programme(sim: Any, drv: Any, quick: bool) -> tuple[Flight, dict[str, float]
     fl.fly("wind_settle", 6.0 if quick else 10.0, still(p0), wind_on)
     fl.fly("wind", 10.0 if quick else 20.0, still(p0))
     c.inject("wind", n=0.0, e=0.0, d=0.0, gust=0.0)
+    extra["gust_left_m_s"] = norm(c.request("bench_calm")["gust_was"], (0.0, 0.0, 0.0))  # sim bug work-around
     fl.fly("calm", 12.0, still(p0))  # the wind integrators unwind before the payload
 
     def payload(t: float, f: Flight) -> None:
@@ -469,6 +470,26 @@ ROWS = [("hover_rms_m", "hover RMS (m)"), ("hover_max_m", "hover max (m)"),
         ("payload_dip_m", "payload altitude dip (m)"), ("payload_recovery_s", "payload recovery (s)"),
         ("failsafe_max_dev_m", "failsafe max deviation (m)"), ("failsafe_end_dev_m", "failsafe final offset (m)")]
 TRACKING = ("hover_rms_m", "circle_rms_m", "eight_rms_m", "wind_rms_m")
+ERRORS = TRACKING + ("hover_max_m", "circle_max_m", "eight_max_m", "wind_max_m", "payload_dip_m", "failsafe_max_dev_m")
+WHY = {
+    "hover": "In a still hover both controllers sit on the estimate (compare the estimate columns); the truth figure "
+             "is the estimator's own wander, which differs between the two vehicles (same seed, different timing), so "
+             "it only averages out over seeds.",
+    "circle": "Both get the same position + velocity setpoints and neither an acceleration; what is left is the lag "
+              "behind the centripetal acceleration (v^2/r = 1.33 m/s^2 here), which only an acceleration feed-forward "
+              "removes (the follow command has no acceleration field); the law's drag term removes the drag part only.",
+    "eight": "As for the circle: no acceleration feed-forward is sent to either controller, so both lag on the "
+             "turns; the figure eight has the larger accelerations.",
+    "wind": "Both hold against the wind with their velocity integrators; the window starts a fixed time after the "
+            "wind comes on, so the figure is mostly how fast the integrator winds up.",
+    "payload_dip": "The law's hover-thrust estimate and vertical integrator take up the extra weight more slowly than "
+                   "the vehicle's own (see the hover-thrust estimate error 5 s after the change).",
+    "failsafe_max_dev": "Not the same event for both: for offboardd the vehicle stops sending position, the daemon "
+                        "detects it (position_stale, 0.3 s) and hands over to Hold, where PX4's position controller "
+                        "starts cold (no integrator state); for px4 the setpoint stream stops and PX4, already "
+                        "flying its own warm controller, switches to Hold after COM_OF_LOSS_T. The deviation is the "
+                        "cold start of PX4's Hold, not our controller.",
+}
 
 
 def mean(v: list[float]) -> float:
@@ -495,11 +516,12 @@ def docs_section(results: dict[str, dict[str, dict[str, list[float]]]], cmd: str
             a, b = mean(per["offboardd"].get(key, [])), mean(per["px4"].get(key, []))
             ae, be = mean(per["offboardd"].get(key + "_est", [])), mean(per["px4"].get(key + "_est", []))
             lines.append(f"| {label} | {B.fmt(a)} | {B.fmt(b)} | {B.fmt(ratio(a, b), 2)} | {B.fmt(ae)} | {B.fmt(be)} | {B.fmt(ratio(ae, be), 2)} |")
-            if key in TRACKING:
+            if key in ERRORS:
                 goal = 0.5 if key.startswith(("circle", "eight")) else 1.0
                 r = ratio(a, b)
                 if not (r <= goal):
-                    notes.append(f"- {model} {label}: ratio {B.fmt(r, 2)} against the goal <= {goal} (truth; estimate: {B.fmt(ratio(ae, be), 2)}): NOT met.")
+                    notes.append(f"- {model} {label}: ratio {B.fmt(r, 2)} against the goal <= {goal} (truth; against the estimate "
+                                 f"{B.fmt(ratio(ae, be), 2)}): NOT met. {next((v for k, v in WHY.items() if key.startswith(k)), '')}")
         a, b = mean(per["offboardd"].get("payload_hover_thrust_err", [])), mean(per["px4"].get("payload_hover_thrust_err", []))
         lines.append(f"| payload hover-thrust estimate error after 5 s | {B.fmt(a)} | {B.fmt(b)} | {B.fmt(ratio(a, b), 2)} | | | |")
         a, b = mean(per["offboardd"].get("failsafe_hold_after_s", [])), mean(per["px4"].get("failsafe_hold_after_s", []))

@@ -11,7 +11,8 @@ additions that live only in this process, for the benchmarks:
 - ``bench_payload`` on the control channel: multiply the airframe mass (a payload picked up in
   flight; inertia unchanged). The sim has no such fault yet (asked for in the report).
 - ``bench_hover`` (true hover command now: mass, battery sag; and the sim PX4's own hover-thrust
-  estimate), ``bench_record`` (on/off, clear), ``bench_dump`` (write the taps to a JSON file).
+  estimate), ``bench_calm`` (zero the gust state left behind when gusts are switched off: a
+  sim bug, reported), ``bench_record`` (on/off, clear), ``bench_dump`` (write the taps to a JSON file).
 
 Start it with ``start_simtap()`` (same handle as daemon.sim.testing.start_sim).
 """
@@ -133,6 +134,14 @@ def _install() -> None:
             phys._bench_base_model = base
             phys.model = dataclasses.replace(base, mass_kg=base.mass_kg * factor)
             return {"mass_kg": phys.model.mass_kg}
+
+        def cmd_bench_calm(self, req: dict[str, Any]) -> dict[str, Any]:
+            # Work-around: the physics keeps its last gust vector when gusts are switched off
+            # (set_wind(gust=0) stops updating it, the air keeps moving at that gust for good).
+            g = self.ap.quad.phys.body.gust
+            before = list(g)
+            g[0] = g[1] = g[2] = 0.0
+            return {"gust_was": before}
 
         def cmd_bench_hover(self, req: dict[str, Any]) -> dict[str, Any]:
             q = self.ap.quad
