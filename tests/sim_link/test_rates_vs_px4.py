@@ -4,9 +4,9 @@ speaks, so the vehicle's defaults apply.
 
 Rates are compared in the messages' own time where they carry one (exact for both PX4 and the
 sim: PX4's host clock ran 2.5 % slow, its message time did not), otherwise in sim time against
-PX4's host rate corrected by that same measured factor. Tolerance: 3 % for streams of 5 Hz and
-more (the sim's 4 ms step quantises each interval, not the mean); one message for the slow ones
-in the window."""
+PX4's host rate corrected by that same measured factor. Tolerance: 3 % in message time (the
+sim's 4 ms step quantises each interval, not the mean); counted in a sim-time window, one
+message (a window holds floor(W r) or one more) plus 2 %."""
 
 from __future__ import annotations
 
@@ -111,7 +111,8 @@ def test_default_rates_match_px4_sitl() -> None:
     for name, want, got, basis in report:
         print(f"{name:22s} PX4 {want:7.2f} Hz  sim {got:7.2f} Hz  ({basis})")
     for name, want, got, basis in report:
-        if want >= 5.0:
+        if basis == "msg time":
             assert abs(got - want) / want < 0.03, (name, want, got)
         else:
+            # counted in a sim-time window: a periodic stream gives floor(W r) or one more
             assert abs(got - want) * sim_window <= 1.01 + 0.02 * want * sim_window, (name, want, got)
