@@ -377,6 +377,7 @@ def fly(f: Flight, alt_m: float, side_m: float) -> dict[str, Any]:
         "max_tilt_deg": round(f.rec.max_tilt_deg, 1),
         "landing_offset_m": round(math.dist(tr["pos_ned"][:2], ground[:2]), 3),
         "final_truth": {k: tr[k] for k in ("t_s", "pos_ned", "on_ground", "armed", "crashed", "mode")},
+        "loop": dict(f.state.get("loop") or {}),  # the daemon's own figures, from its status
     }
 
 
@@ -443,7 +444,18 @@ def summary_lines(fig: dict[str, Any]) -> list[str]:
         f"  flight time           {fig['flight_time_s']:.1f} s in the air ({fig['demo_sim_time_s']:.1f} s from take-off command to disarmed)",
         f"  max tilt              {fig['max_tilt_deg']:.1f} deg",
         f"  failsafes             {'none' if not fs else ', '.join(str(f.get('reason')) for f in fs)}",
-    ]
+    ] + _loop_line(fig.get("loop") or {})
+
+
+def _loop_line(loop: dict[str, Any]) -> list[str]:
+    def num(key: str) -> str:
+        v = loop.get(key)
+        return f"{v:.1f}" if isinstance(v, (int, float)) else "?"
+
+    if not loop:
+        return []
+    return [f"  control loop          {num('rate_hz')} Hz, jitter p99 {num('jitter_p99_ms')} ms, compute p99 {num('compute_p99_ms')} ms, "
+            f"{loop.get('overruns', '?')} overruns, {loop.get('watchdog_trips', '?')} watchdog trips (the daemon's figures)"]
 
 
 # ---- main ----------------------------------------------------------------------------------------
