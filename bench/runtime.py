@@ -240,7 +240,9 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
             ("idle_rss_mb", "idle RSS (MB)"), ("sim_cpu_pct", "sim's CPU % (same host)"), ("sim_slips", "sim real-time slips (4 ms steps)"), ("load_before", "load avg (1 min) before"),
             ("load_after", "load avg after")]
     rates = sorted(per_rate)
-    lines = ["## Runtime (bench/runtime.py)", "", f"Command: `{cmd}`", "", B.machine_md(), "",
+    started = getattr(args, "started", None) or B.now_utc()
+    lines = ["## Runtime (bench/runtime.py)", "", f"Command: `{cmd}`", "",
+             B.machine_md().replace(f"- date: {B.now_utc()}", f"- date: {started} (measurement start)"), "",
              "| figure | " + " | ".join(f"{int(r)} Hz" for r in rates) + " |", "|---|" + "---|" * len(rates)]
     for key, label in cols:
         lines.append(f"| {label} | " + " | ".join(B.fmt(per_rate[r].get(key, math.nan), 2) for r in rates) + " |")
@@ -251,9 +253,10 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
                   f"slope after the first minute {B.fmt(soaked['soak_slope_kb_per_min'], 1)} kB/min; CPU {B.fmt(soaked['soak_cpu_pct'], 1)} %; "
                   f"engaged at the end: {'yes' if soaked.get('soak_engaged_at_end') else 'no'}"
                   + (f" (state {soaked['soak_state_at_end']}, last failsafe {soaked.get('soak_last_failsafe')})" if not soaked.get('soak_engaged_at_end') and 'soak_state_at_end' in soaked else "")
-                  + f"; failsafes during the soak: {B.fmt(soaked.get('soak_failsafes', math.nan), 0)} ({soaked.get('soak_failsafe_reasons', '?')}), "
-                  f"sim slips {B.fmt(soaked.get('soak_sim_slips', math.nan), 0)}. No fault is injected in the soak: a failsafe there is "
-                  "the host starving the daemon or the sim (position_stale = no position sample for 0.3 s)."]
+                  + (f"; failsafes during the soak: {B.fmt(soaked.get('soak_failsafes', math.nan), 0)} ({soaked.get('soak_failsafe_reasons', '?')}), "
+                     f"sim slips {B.fmt(soaked.get('soak_sim_slips', math.nan), 0)}" if "soak_failsafes" in soaked else "")
+                  + ". No fault is injected in the soak: a failsafe there is the host starving the daemon or the sim "
+                  "(position_stale = no position sample for 0.3 s)."]
     lines += ["", "Targets (100 Hz): p99 jitter < 1 ms, end-to-end p99 < 5 ms, < 10 % of one core, flat memory.", ""]
     r100 = per_rate.get(100.0)
     notes = []
@@ -263,7 +266,7 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
                          "own: its epoll selector rounds a timeout up to whole milliseconds, so a sleep to the deadline wakes up "
                          "to 1 ms late even on an idle host. The tail is scheduling on the loaded 2-core host (load average in "
                          "the table) and the GIL shared with MAVSDK's callback threads: the tick's own run time p99 is "
-                         f"{B.fmt(r100.get('tick_p99_ms'), 2)} ms while one control-law update is a few hundred us "
+                         f"{B.fmt(r100.get('tick_p99_ms'), 2)} ms while one control-law update takes tens of microseconds at the median "
                          "(bench/controller_step.py), i.e. the tick is preempted. Fix to try: sleep to ~1.5 ms before the "
                          "deadline, then a short busy wait; rerun on a quiet host.")
         if not r100.get("e2e_p99_ms", math.inf) < 5.0:
@@ -296,10 +299,14 @@ def parse_output(text: str) -> tuple[dict[float, dict[str, float]], dict[str, fl
     per: dict[float, dict[str, float]] = {}
     soaked = None
     cmd = ""
+    started = ""
     for line in text.splitlines():
         name, _, rest = line.partition(" ")
         if name == "command":
             cmd = rest.strip()
+            continue
+        if name == "started":
+            started = rest.strip()
             continue
         figs = {}
         for kv in rest.split():
@@ -312,7 +319,7 @@ def parse_output(text: str) -> tuple[dict[float, dict[str, float]], dict[str, fl
             per[float(name[len("runtime_"):-2])] = figs
         elif name == "runtime_soak":
             soaked = figs
-    return per, soaked, cmd
+    return per, soaked, cmd, started
 
 
 def main() -> int:
@@ -325,7 +332,7 @@ def main() -> int:
     ap.add_argument("--from-output", metavar="FILE", help="measure nothing: rewrite the docs section from this script's saved output")
     args = ap.parse_args()
     if args.from_output:
-        per, soaked, cmd = parse_output(open(args.from_output).read())
+        per, soaked, cmd, args.started = parse_output(open(args.from_output).read())
         B.write_section("runtime", docs_section(args, per, soaked, cmd or "(from saved output)"))
         return 0
     rates = [float(r) for r in args.rates.split(",") if r.strip()]
@@ -334,6 +341,8 @@ def main() -> int:
             ap.error(f"--rates: {r} outside the daemon's 10..250 Hz")
     per_rate: dict[float, dict[str, float]] = {}
     print("command /work/venv/bin/python bench/runtime.py " + " ".join(sys.argv[1:]), flush=True)
+    args.started = f"{B.now_utc()}, load average {B.loadavg()}"
+    print("started " + args.started, flush=True)
     for r in rates:
         res = run_rate(r, args.seconds, args.idle_seconds, None)
         per_rate[r] = res
