@@ -62,6 +62,7 @@ async def _attitude_case(h: Any, name: str, fn: Callable[[Any], Any]) -> str | N
     left = not h.app.sv.commanding
     reason = h.app.sv.last_failsafe.reason if h.app.sv.last_failsafe else None
     slot.on = False
+    n_off = slot.count
     await braked(h, track)
     problem = None
     if tr is None or not left:
@@ -70,7 +71,9 @@ async def _attitude_case(h: Any, name: str, fn: Callable[[Any], Any]) -> str | N
     elif track.crashed:
         problem = f"{name}: crash"
     print(f"telemetry {name}: daemon {h.app.sv.state.value} reason={reason} modes={track.modes} dev={track.max_dev_m:.2f} m")
-    await h.until_state(lambda a: a.last_snap is not None and a.last_snap.att_age_s < 0.2, 5.0)
+    # clean samples again (a few of them, and a tick since) before engaging again
+    await h.until_state(lambda a: slot.count > n_off + 3 and a.last_snap is not None and a.last_snap.att_age_s < 0.2, 5.0)
+    await h.sleep_sim(0.2)
     if h.app.sv.state != S.State.ENGAGED:
         await reengage(h)
     return problem
