@@ -10,7 +10,9 @@ import time
 
 import pytest
 
+import contextlib
 import socket
+import threading
 
 from daemon.sim.testing import start_sim
 from tests.service.harness import HOLD, daemon_process
@@ -22,6 +24,25 @@ def test_sighup_reload_and_sigterm_while_engaged(tmp_path):
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(tmp_path / "notify.sock"))
     notify.settimeout(0.05)
+    # read it continuously, like systemd: the kernel queues only ~10 datagrams (the daemon's
+    # sends are non-blocking and would be dropped beyond that)
+    received: list[str] = []
+    stop = threading.Event()
+
+    def collect():
+        while not stop.is_set():
+            with contextlib.suppress(socket.timeout, OSError):
+                received.append(notify.recv(4096).decode())
+
+    collector = threading.Thread(target=collect, daemon=True)
+    collector.start()
+    seen = [0]
+
+    def _drain(_sock):
+        new = received[seen[0]:]
+        seen[0] += len(new)
+        return new
+
     env = {"NOTIFY_SOCKET": str(tmp_path / "notify.sock"), "WATCHDOG_USEC": "2000000"}
     with start_sim() as sim, daemon_process(sim, tmp=str(tmp_path), env_extra=env) as d:
         st = d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN")
@@ -29,13 +50,18 @@ def test_sighup_reload_and_sigterm_while_engaged(tmp_path):
         msgs = _drain(notify)
         assert any("READY=1" in m for m in msgs), msgs
         assert any("STATUS=standby" in m for m in msgs), msgs
+        # the client talks to it too: status as JSON, and takeoff from the command line
+        p = subprocess.run([os.sys.executable, "-m", "daemon", "ctl", "--socket", d.sock, "status", "--json"], capture_output=True, timeout=30)
+        assert p.returncode == 0, p.stderr
+        import json as _json
+        assert _json.loads(p.stdout)["state"] == "standby"
         g = sim.control.truth()["pos_ned"]
-        rep = d.ctl("takeoff", alt_m=2.0)
-        assert rep["ok"], rep
+        p = subprocess.run([os.sys.executable, "-m", "daemon", "ctl", "--socket", d.sock, "takeoff", "2"], capture_output=True, timeout=30)
+        assert p.returncode == 0, p.stderr + p.stdout
         d.wait_ready(lambda s: s["state"] == "engaged")
         sim.control.wait_for(lambda t: t["pos_ned"][2] < g[2] - 1.7 and abs(t["vel_ned"][2]) < 0.2, 20.0)
         msgs = _drain(notify)
-        assert any("STATUS=engaged AUTO" in m for m in msgs), msgs
+        assert any("STATUS=engaged AUTO" in m for m in msgs), [m for m in msgs if "WATCHDOG" not in m]
         assert sum("WATCHDOG=1" in m for m in msgs) >= 2, msgs  # while the loop is healthy
         good_text = open(d.config_path).read()
 
@@ -79,15 +105,12 @@ def test_sighup_reload_and_sigterm_while_engaged(tmp_path):
         events = [e.get("event") for e in d.log_events()]
         assert "shutdown_hold" in events and "offboardd_stopped" in events
         assert not os.path.exists(d.sock)
-
-
-def _drain(sock: socket.socket) -> list[str]:
-    out = []
-    while True:
-        try:
-            out.append(sock.recv(4096).decode())
-        except (socket.timeout, BlockingIOError):
-            return out
+    time.sleep(0.2)
+    stop.set()
+    collector.join(1.0)
+    notify.close()
+    assert any("STOPPING=1" in m for m in received)
+    assert any("RELOADING=1" in m for m in received)
 
 
 def test_bad_config_exits_78(tmp_path):
