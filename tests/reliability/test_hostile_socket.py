@@ -280,3 +280,27 @@ def test_world_accessible_socket_refused_at_startup(tmp_path, mode):
         mode_now = oct(os.stat(d.sock).st_mode & 0o777) if os.path.exists(d.sock) else None
         assert not answered and rc not in (None, 0), f"daemon started and serves a socket with mode {mode_now} (configured {mode}); rc={rc}"
         assert "socket" in d.tail(), d.tail()
+
+
+def test_socket_path_taken_by_someone_else_is_refused_at_startup(tmp_path):
+    """A live socket of another user at the path (someone squatting it), or a file that is not a
+    socket: the daemon refuses to start (naming the path) and leaves it alone."""
+    sock_path = tmp_path / "d.sock"
+    squatter = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    squatter.bind(str(sock_path))
+    squatter.listen(1)
+    if os.geteuid() == 0:
+        os.chown(sock_path, 65534, 65534)
+    try:
+        with daemon_process(_fake_vehicle(), tmp=str(tmp_path)) as d:
+            rc = d.proc.wait(timeout=60.0)
+            assert rc != 0 and str(sock_path) in d.tail(), (rc, d.tail())
+        assert sock_path.exists() and os.stat(sock_path).st_uid == (65534 if os.geteuid() == 0 else os.geteuid())
+    finally:
+        squatter.close()
+    sock_path.unlink()
+    sock_path.write_text("not a socket")
+    with daemon_process(_fake_vehicle(), tmp=str(tmp_path)) as d:
+        rc = d.proc.wait(timeout=60.0)
+        assert rc != 0 and "not a socket" in d.tail(), (rc, d.tail())
+    assert sock_path.read_text() == "not a socket"
