@@ -99,6 +99,7 @@ class _Tick:
     vel: Vec3
     yaw: float
     dt: float
+    acc_z: float = NAN  # measured vertical acceleration (NED, gravity removed), if given
     flying: bool = False
     failsafe: bool = False
     valid: bool = True
@@ -188,6 +189,10 @@ class PositionController:
         mode_ok = isinstance(inputs.mode, Mode)
         mode = inputs.mode if mode_ok else Mode.OFFBOARD  # an unknown mode flies the failsafe
         t = _Tick(pos=pos, vel=vel, yaw=yaw, dt=dt)
+        try:
+            t.acc_z = float(state.acc_ned[2])
+        except (TypeError, ValueError, IndexError, AttributeError):
+            pass
 
         self._seed_arming_edge(armed)
         self._seed_estimator_reset(state, pos)
@@ -712,14 +717,16 @@ class PositionController:
             self._land, armed, thrust, self._pc.hover_thrust, p.thr_min, t.vel, t.dt,
             p.lnd_z_vel_max, p.lnd_xy_vel_max, p.lnd_trig_time_s,
         )
-        # hover-thrust estimator: this tick's measured acceleration against last tick's thrust
+        # hover-thrust estimator: this tick's measured acceleration (the estimate's, else the
+        # filtered velocity derivative) against last tick's thrust
         vel = t.vel
+        acc_z = t.acc_z if _isf(t.acc_z) else self._vel_dot[2]
         if (
             armed and t.flying and not self._land.landed
             and _isf(vel[2]) and abs(vel[2]) < p.hte_vz_thr
             and _isf(vel[0]) and _isf(vel[1]) and math.hypot(vel[0], vel[1]) < p.hte_vxy_thr
         ):
-            self._hte = hte_step(self._hte, -self._vel_dot[2], -self._thr_prev[2], t.dt, p.hte_ht_noise, p.hte_acc_gate)
+            self._hte = hte_step(self._hte, -acc_z, -self._thr_prev[2], t.dt, p.hte_ht_noise, p.hte_acc_gate)
         self._thr_prev = thr
         self._acc_sp_prev = acc_sp = cm.nan_to_zero(acc_sp)
 

@@ -13,9 +13,6 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-_NAN3 = (math.nan, math.nan, math.nan)
-
-
 def _nan3() -> np.ndarray:
     return np.full(3, np.nan)
 
@@ -42,8 +39,8 @@ class VehicleState:
     armed: bool
     xy_reset_counter: int = 0  # estimator reset counters: a change shifts setpoints by the jump
     z_reset_counter: int = 0
-    # Measured acceleration (NED, gravity removed: 0 in hover). Optional: when NaN the law uses
-    # the derivative of velocity for its hover-thrust estimator.
+    # Optional (added to API.md's fields): measured acceleration, NED, gravity removed (0 in
+    # hover), m/s^2. Feeds the hover-thrust estimator; NaN -> the law differentiates velocity.
     acc_ned: np.ndarray = field(default_factory=_nan3)
 
 

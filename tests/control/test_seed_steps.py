@@ -373,9 +373,8 @@ def test_hover_thrust_estimator_converges_and_gates():
 def test_hover_thrust_estimate_reset_on_disarm():
     p = replace(FAST, hover_thrust=0.5, use_hte=1.0)
     c = airborne(p)
-    for _ in range(600):  # the vehicle accelerates upward at hover thrust: it is lighter
-        c.update(state(acc=(0, 0, 0)), ofb(pos=(0.0, 0.0, -10.0)), DT)
-        c._vel_dot = (0.0, 0.0, -2.0)
+    for _ in range(600):  # the estimate says it accelerates upward at hover thrust: it is lighter
+        c.update(state(acc=(0.0, 0.0, -2.0)), ofb(pos=(0.0, 0.0, -10.0)), DT)
     assert c._hte.hover < 0.48
     c.update(state(armed=False), ofb(pos=(0.0, 0.0, -10.0)), DT)
     assert c._hte.hover == pytest.approx(0.5)
