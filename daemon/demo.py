@@ -51,8 +51,7 @@ answer; 70 a bug in the demo; 73 cannot create --output-dir; 130 interrupted."""
 PROFILE_FOR_MODEL = {"sihsim_quadx": "sim", "x500": "sim_x500"}
 CRUISE_M_S = 2.0
 ACCEPT_RADIUS_M = 0.3
-REACHED_M = 0.55  # the true position this close to a corner: on to the next one
-ARRIVED_M = 0.35  # this close to the last corner and nearly still: the square is done
+REACHED_M = 0.55  # the true position this close (horizontally) to a corner: on to the next one
 WALL_FACTOR = 3.0  # a sim-time bound is also a wall bound of 3x + 20 s (slow, shared host)
 READY_WALL_S = 45.0
 
@@ -278,8 +277,8 @@ class Flight:
             # the "reached" threshold)
             for j in (i - 1, i):
                 if 0 <= j < len(corners):
-                    self.rec.corner_miss[j] = min(self.rec.corner_miss[j], math.dist(pos, corners[j]))
-            if i < len(corners) and math.dist(pos, corners[i]) < REACHED_M:
+                    self.rec.corner_miss[j] = min(self.rec.corner_miss[j], math.dist(pos[:2], corners[j][:2]))
+            if i < len(corners) and math.dist(pos[:2], corners[i][:2]) < REACHED_M:
                 self.rec.next_corner = i + 1
         self.rec.rows.append({
             "t_s": tr["t_s"], "phase": phase, "n": pos[0], "e": pos[1], "d": pos[2],
@@ -343,10 +342,12 @@ def fly(f: Flight, alt_m: float, side_m: float) -> dict[str, Any]:
     pr.phase(f"square: {side_m:g} m sides at {CRUISE_M_S:g} m/s (one waypoints command, 4 corners)")
     f.daemon.ok("waypoints", points=pts, cruise_speed_m_s=CRUISE_M_S, acceptance_radius_m=ACCEPT_RADIUS_M)
 
-    last = corners[-1]
+    # done when the truth has passed every corner (horizontally: the daemon flies its estimate,
+    # which sits a little off the truth), the daemon says its waypoint task is finished, and the
+    # vehicle has nearly stopped
     f.until("square",
-            lambda tr, st: f.rec.next_corner >= len(corners) - 1 and math.dist(tr["pos_ned"], last) < ARRIVED_M
-            and math.hypot(*tr["vel_ned"]) < 0.2,
+            lambda tr, st: f.rec.next_corner >= len(corners) and (st.get("setpoint") or {}).get("kind") == "waypoints"
+            and bool((st.get("setpoint") or {}).get("auto_done")) and math.hypot(*tr["vel_ned"]) < 0.2,
             8.0 * side_m / CRUISE_M_S + 15.0, "the square",
             lambda tr, st: f"corner {min(f.rec.next_corner + 1, 4)}/4   tracking error now {dist_to_path(tr['pos_ned'], f.rec.path):4.2f} m, "
                            f"max {f.rec.path_err_max:4.2f} m")
@@ -440,7 +441,7 @@ def summary_lines(fig: dict[str, Any]) -> list[str]:
         f"  landed and disarmed   {'yes' if fig.get('landed') and fig.get('disarmed') else 'NO'}"
         f"{'  (CRASHED)' if fig.get('crashed') else ''}",
         f"  max tracking error    {fig['max_tracking_error_m']:.2f} m  (true position vs the planned square; "
-        f"closest approach to a corner within {fig['corner_miss_max_m']:.2f} m)",
+        f"every corner passed within {fig['corner_miss_max_m']:.2f} m horizontally)",
         f"  flight time           {fig['flight_time_s']:.1f} s in the air ({fig['demo_sim_time_s']:.1f} s from take-off command to disarmed)",
         f"  max tilt              {fig['max_tilt_deg']:.1f} deg",
         f"  failsafes             {'none' if not fs else ', '.join(str(f.get('reason')) for f in fs)}",

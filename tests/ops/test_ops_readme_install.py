@@ -85,7 +85,7 @@ def test_readme_install_and_demo_command_in_a_fresh_venv(tmp_path):
     assert summary["landed"] and summary["disarmed"] and not summary["crashed"]
     assert final["on_ground"] and not final["armed"] and not final["crashed"]
     assert summary["failsafes"] == []
-    assert summary["max_tracking_error_m"] < 1.0
+    assert summary["max_tracking_error_m"] < 1.0 and summary["corner_miss_max_m"] < 1.0  # the square was flown
 
     # the log files: the daemon's JSON log of this flight ...
     events = [json.loads(ln) for ln in (demo / "daemon.log").read_text().splitlines() if ln.startswith("{")]
