@@ -88,7 +88,10 @@ def _counter(x: object, prev: int | None) -> int | None:
 
 
 def _same3(a: Vec3, b: Vec3) -> bool:
-    return all(x == y or (x != x and y != y) for x, y in zip(a, b))
+    """Equal element-wise, NaN equal to NaN (an unchanged setpoint with uncontrolled axes)."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return (a0 == b0 or (a0 != a0 and b0 != b0)) and (a1 == b1 or (a1 != a1 and b1 != b1)) and (a2 == b2 or (a2 != a2 and b2 != b2))
 
 
 @dataclass(slots=True)
@@ -423,7 +426,7 @@ class PositionController:
             self._yaw_sp = cm.wrap_pi(yaw_sp)
         elif _isf(rate):
             self._yaw_sp = update_yaw_sp(self._yaw_sp, t.yaw, rate, t.dt, abs(rate))
-        return Setpoint(pos=pos_sp, vel=_vec3(ofb.vel_ned), acc=_vec3(ofb.acc_ned), yaw=self._yaw_sp, yaw_rate=rate)
+        return Setpoint(pos_sp, _vec3(ofb.vel_ned), _vec3(ofb.acc_ned), self._yaw_sp, rate)
 
     def _seed_control_auto(self, task: object, t: _Tick) -> Setpoint:
         """Seed ``control_auto``: takeoff, land, waypoints, follow-target (see auto.py)."""
