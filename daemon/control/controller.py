@@ -155,6 +155,7 @@ class PositionController:
         self._pos_sp: list[float] = [NAN, NAN, NAN]  # the seed's _pos_sp (held setpoints)
         self._yaw_sp = NAN
         self._vel_sp_prev: Vec3 = (0.0, 0.0, 0.0)
+        self._vel_sp_prev_from_state = False  # next tick: start from the measured velocity
         # velocity derivative (the seed's vel_err_d input), low-passed at MPC_VELD_LP
         self._vel_prev: Vec3 | None = None
         self._vel_dot: Vec3 = (0.0, 0.0, 0.0)
@@ -172,6 +173,22 @@ class PositionController:
         self._acc_sp_prev: Vec3 = (0.0, 0.0, 0.0)
         self._last_vel_err: Vec3 = NAN3
         self._last_vel_dot: Vec3 = NAN3
+
+    def restart_in_air(self) -> None:
+        """Take over (or restart on) a vehicle that is already flying.
+
+        Like ``reset()`` -- integrators, held setpoints, filters, mode and task forgotten -- but
+        armed and in the air: no arming edge, no spool-up or ramp (which would drop the
+        vehicle), the land detector starts "not landed", the velocity setpoint continues from
+        the measured velocity, and the hover-thrust estimate is kept (same vehicle).
+        """
+        hte = self._hte
+        self.reset()
+        self._hte = hte
+        self._was_armed = True
+        self._takeoff = TakeoffStatus(FLIGHT, self._p.spoolup_time_s, 1.0)
+        self._land = LandDetectorState(landed=False)
+        self._vel_sp_prev_from_state = True
 
     @property
     def params(self) -> ControlParams:
@@ -568,6 +585,9 @@ class PositionController:
         MPC_ACC_UP_MAX going up and MPC_ACC_DOWN_MAX going down. Uncontrolled axes remember the
         measured velocity, so control picks up from where the vehicle is."""
         p = self._p
+        if self._vel_sp_prev_from_state:
+            self._vel_sp_prev = cm.nan_to_zero(vel)
+            self._vel_sp_prev_from_state = False
         prev = self._vel_sp_prev
         vx, vy, vz = vel_sp
         if _isf(vx) and _isf(vy):

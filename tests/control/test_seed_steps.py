@@ -541,3 +541,16 @@ def test_yaw_follows_the_vehicle_while_on_the_ground():
     assert out.landed and out.yaw_rad == pytest.approx(0.2)
     out = c.update(state(pos=(0.0, 0.0, 0.0), yaw=0.9), sticks(Mode.POSCTL), DT)
     assert out.yaw_rad == pytest.approx(0.9)  # turned by hand: no yaw command on takeoff
+
+
+def test_restart_in_air_keeps_flying():
+    """Engaging (or restarting) the law on a flying vehicle: no spool-up, no drop, no jerk."""
+    moving = state(pos=(0.0, 0.0, -10.0), vel=(3.0, 0.0, 0.0))
+    c = PositionController(replace(FAST, spoolup_time_s=1.0, tko_ramp_t_s=3.0))
+    c.restart_in_air()
+    out = c.update(moving, ofb(pos=(0.0, 0.0, -10.0)), DT)
+    assert out.takeoff_state == "flight" and not out.landed
+    assert out.thrust > 0.8 * FAST.hover_thrust  # flying thrust, not idle
+    assert out.vel_sp_ned[0] == pytest.approx(3.0 - FAST.acc_hor_max * DT)  # continues from 3 m/s
+    c2 = PositionController(replace(FAST, spoolup_time_s=1.0, tko_ramp_t_s=3.0))
+    assert c2.update(moving, ofb(pos=(0.0, 0.0, -10.0)), DT).thrust < 0.01  # without: an arming edge
