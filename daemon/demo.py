@@ -317,6 +317,14 @@ def _alt(tr: dict[str, Any], ground_d: float) -> float:
     return ground_d - tr["pos_ned"][2]
 
 
+def _takeoff_settled(st: dict[str, Any]) -> bool:
+    sp = st.get("setpoint") or {}
+    pos, target = st.get("position_ned"), sp.get("pos_sp_ned")
+    if sp.get("kind") != "takeoff" or not sp.get("auto_done") or not pos or not target or target[2] is None:
+        return False
+    return abs(float(pos[2]) - float(target[2])) < 0.15
+
+
 def fly(f: Flight, alt_m: float, side_m: float) -> dict[str, Any]:
     """Take off, fly the square, land. Raises DemoError. Returns the figures of the summary."""
     pr = f.progress
@@ -327,7 +335,10 @@ def fly(f: Flight, alt_m: float, side_m: float) -> dict[str, Any]:
     pr.phase(f"take-off to {alt_m:g} m (the daemon arms, engages OFFBOARD and climbs)")
     f.daemon.ok("takeoff", alt_m=alt_m)
     f.until("takeoff",
-            lambda tr, st: st.get("state") == "engaged" and _alt(tr, ground[2]) > alt_m - 0.25 and abs(tr["vel_ned"][2]) < 0.2,
+            # judged on the daemon's estimate (which may read a few tenths off in height): its
+            # take-off task done and within 0.15 m of its target; the truth clearly up and still
+            lambda tr, st: st.get("state") == "engaged" and _takeoff_settled(st)
+            and _alt(tr, ground[2]) > 0.5 * alt_m and abs(tr["vel_ned"][2]) < 0.2,
             30.0, "take-off",
             lambda tr, st: f"climbing: {_alt(tr, ground[2]):4.2f} / {alt_m:g} m   vehicle {tr['mode']}, daemon {st.get('state')}")
     hover = tuple(f.truth["pos_ned"])
