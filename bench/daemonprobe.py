@@ -2,7 +2,7 @@
 
 The daemon itself (daemon.service.app.App, built as daemon.service.cli builds it); the only
 addition is a wrapper around ``App._tick`` that appends one tuple per tick to a bounded deque
-(about 1 us per tick) and writes them to FILE (JSON) when the daemon exits. The daemon has no
+(a few microseconds per tick) and writes them to FILE (JSON) when the daemon exits. The daemon has no
 per-tick record of its own yet (its status ``loop`` figures are p99s over the last 1000 ticks);
 the report asks for one.
 

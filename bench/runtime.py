@@ -279,10 +279,11 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
                          "The downlink (tick -> vehicle) is well under 1 ms at p50. A tick triggered by, or phase-locked to, "
                          "the ODOMETRY arrival would remove most of the wait.")
         if not r100.get("cpu_pct", math.inf) < 10.0:
-            notes.append(f"- CPU at 100 Hz is {B.fmt(r100.get('cpu_pct'), 1)} % of one core: NOT met. Idle-connected (no control "
-                         f"law, no setpoints) is already {B.fmt(r100.get('idle_cpu_pct'), 1)} %: MAVSDK's threads and the decoding "
-                         "of telemetry requested at the loop rate (ODOMETRY and ATTITUDE_QUATERNION at 100 Hz, each decoded "
-                         "from JSON in Python) are most of it; the law itself is the difference.")
+            notes.append(f"- CPU at 100 Hz is {B.fmt(r100.get('cpu_pct'), 1)} % of one core: NOT met. Idle-connected (the loop ticks, "
+                         f"no law computed, nothing sent) is already {B.fmt(r100.get('idle_cpu_pct'), 1)} %: MAVSDK's threads and "
+                         "the telemetry requested at the loop rate (ODOMETRY through mavlink_direct as JSON text parsed in "
+                         "Python per message, ATTITUDE_QUATERNION through the telemetry plugin) are most of it; the law "
+                         "and the setpoints are the difference.")
     if soaked and abs(soaked["soak_slope_kb_per_min"]) > 100.0:
         notes.append(f"- memory is not flat: {B.fmt(soaked['soak_slope_kb_per_min'], 1)} kB/min after the first minute.")
     lines += notes or ["- all targets met in this run."]
@@ -290,7 +291,7 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
               "SET_ATTITUDE_TARGET); bench/daemonprobe.py records which sample each tick used and what it sent, so each "
               "arriving setpoint is paired with the sample it was computed from. \"e2e to sim step\" adds the wait for the "
               "sim's 4 ms physics step that reads its socket. Jitter = wake-up time minus the absolute deadline. "
-              "CPU/RSS of the engaged runs are of the probe process (the daemon + a ~1 us per-tick append); the soak is "
+              "CPU/RSS of the engaged runs are of the probe process (the daemon + a per-tick append of a few us); the soak is "
               "plain `offboardd run`."]
     return "\n".join(lines)
 
