@@ -68,7 +68,6 @@ def test_sighup_reload_and_sigterm_while_engaged(tmp_path):
         # a bad file: rejected with the reason, the old config keeps flying
         with open(d.config_path, "w") as f:
             f.write(good_text.replace("rate_hz: 50", "rate_hz: 5000"))
-        z0 = sim.control.truth()["pos_ned"][2]
         os.kill(d.proc.pid, signal.SIGHUP)
         sim.control.sleep_sim(1.0)
         ev = [e for e in d.log_events() if e.get("event") == "reload_rejected"]
@@ -77,15 +76,22 @@ def test_sighup_reload_and_sigterm_while_engaged(tmp_path):
         assert st["state"] == "engaged" and st["loop"]["rate_hz"] == 50.0 and st["profile"] == "sim"
         assert sim.control.truth()["mode"] == "OFFBOARD"
 
-        # a good file changing the profile: applied between ticks, no bump
+        # a good file changing the profile (px4_default: other hover thrust, no drag feed-forward):
+        # applied between ticks, no bump. Hover wanders by up to ~0.4 m peak to peak on the
+        # sim's estimate, so the bound is against the altitude band held before the reload.
+        before = [sim.control.sleep_sim(0.2) for _ in range(10)]
+        z_mean = sum(t["pos_ned"][2] for t in before) / len(before)
         with open(d.config_path, "w") as f:
-            f.write(good_text.replace("rate_hz: 50", "rate_hz: 50\n  profile: sitl_sih_quadx"))
+            f.write(good_text.replace("rate_hz: 50", "rate_hz: 50\n  profile: px4_default"))
         os.kill(d.proc.pid, signal.SIGHUP)
-        zs = [sim.control.sleep_sim(0.2)["pos_ned"][2] for _ in range(10)]
+        after = [sim.control.sleep_sim(0.2) for _ in range(10)]
         st = d.ctl("status")["state"]
         assert [e for e in d.log_events() if e.get("event") == "reloaded"], d.tail()
-        assert st["profile"] == "sitl_sih_quadx" and st["state"] == "engaged"
-        assert max(abs(z - z0) for z in zs) < 0.3, zs
+        assert st["profile"] == "px4_default" and st["state"] == "engaged"
+        dz = max(abs(t["pos_ned"][2] - z_mean) for t in after)
+        vz = max(abs(t["vel_ned"][2]) for t in after)
+        print(f"reload: altitude within {dz:.2f} m of the band before, |vz| max {vz:.2f} m/s")
+        assert dz < 0.5 and vz < 0.4 and all(t["mode"] == "OFFBOARD" for t in after)
 
         # SIGTERM while engaged: Hold first, then a clean exit
         t_sim = sim.control.truth()["t_s"]
