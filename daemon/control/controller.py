@@ -530,6 +530,8 @@ class PositionController:
         lim_up = min(upward_velocity_limit(self._takeoff, up, p.z_vel_p_acc), p.z_vel_max_up)
         lim_dn = max(sp.lim_dn if _isf(sp.lim_dn) else p.z_vel_max_dn, 0.0)
         tilt = p.tilt_max_air_rad if flying else p.tilt_max_lnd_rad
+        if flags.manual and not flags.velocity and not t.failsafe:
+            tilt = min(tilt, p.man_tilt_max_rad)  # ALTCTL: the sticks' tilt limit holds throughout
         thr_min = p.thr_min if flying else 0.0
 
         # --- position P loop with the velocity limits (P before feed-forward) ---------------

@@ -20,12 +20,12 @@ MC_YAW_P = 2.8
 
 
 def sticks_valid(s: Sticks | None) -> bool:
-    if s is None:
+    if not isinstance(s, Sticks):
         return False
-    try:
-        return math.isfinite(s.roll + s.pitch + s.yaw + s.throttle)
-    except (TypeError, AttributeError):
+    r, p, y, t = s.roll, s.pitch, s.yaw, s.throttle
+    if not (isinstance(r, (int, float)) and isinstance(p, (int, float)) and isinstance(y, (int, float)) and isinstance(t, (int, float))):
         return False
+    return math.isfinite(r + p + y + t)
 
 
 def stick_roll_pitch(s: Sticks, tilt_max: float) -> tuple[float, float]:
