@@ -647,8 +647,23 @@ class LandDetector:
     """MulticopterLandDetector's chain: ground contact -> maybe landed -> landed.
 
     Trigger times are PX4's (350 ms, 250 ms) times its hysteresis factor 3, and LNDMC_TRIG_TIME;
-    PX4 SITL took 1.2 s, 1.2 s and 1.0 s between these stages (takeoff_land.csv).
+    PX4 SITL took 1.2 s, 1.2 s and 1.0 s between these stages (takeoff_land.csv). Each stage
+    drops at once when one of its conditions fails, so the movement tests must not trip on the
+    estimate's noise:
+    - vertical movement is judged on the estimated vertical speed low-passed at
+      ``VZ_FILTER_TAU_S``. EKF2's published vz is smooth (armed on the ground it changed by
+      0.015 m/s rms between 30 Hz samples, takeoff_land.csv); ours carries per-sample white
+      noise (EstimatorConfig.vel_noise_m_s, 0.08 m/s) that EKF2's output does not, and single
+      samples above LNDMC_Z_VEL_MAX kept resetting the 1 s hysteresis (landed seconds late,
+      dropped again, or never). PX4's fallback on the position derivative (z_deriv) is not
+      modelled: our estimate has no vertical-velocity bias large enough to need it;
+    - once landed, PX4 widens the vertical-speed and rotation thresholds by 2.5 (EKF2 read up to
+      0.4 m/s sitting on the ground, shared/notes/px4-behaviour.md), so "landed" holds until
+      the vehicle really moves or the thrust rises for a take-off (the minimal-thrust test).
     """
+
+    VZ_FILTER_TAU_S = 0.1
+    LANDED_WIDEN = 2.5
 
     def __init__(self, params: Mapping[str, float]) -> None:
         self.configure(params)
@@ -656,6 +671,7 @@ class LandDetector:
         self.maybe_landed = Hysteresis(0.75, True)
         self.landed_h = Hysteresis(1.0, True)
         self.in_descend = False
+        self.vz_filtered = NAN
 
     def configure(self, params: Mapping[str, float]) -> None:
         self.z_vel_max = params["LNDMC_Z_VEL_MAX"]
@@ -679,19 +695,27 @@ class LandDetector:
         dt: float,
     ) -> None:
         self.landed_h.t_true_s = self.landed_time
+        vz, vxy = vel[2], math.hypot(vel[0], vel[1])
+        if not _isfinite(vz):
+            self.vz_filtered = NAN
+        elif not _isfinite(self.vz_filtered):
+            self.vz_filtered = vz
+        else:
+            self.vz_filtered += min(1.0, dt / self.VZ_FILTER_TAU_S) * (vz - self.vz_filtered)
         if not armed:
             self.ground_contact.state = self.maybe_landed.state = self.landed_h.state = True
             self.in_descend = False
             return
-        vz, vxy = vel[2], math.hypot(vel[0], vel[1])
-        vert_move = not (abs(vz) <= self.z_vel_max) if _isfinite(vz) else True
+        widen = self.LANDED_WIDEN if self.landed_h.state else 1.0
+        vzf = self.vz_filtered
+        vert_move = not (abs(vzf) <= self.z_vel_max * widen) if _isfinite(vzf) else True
         horiz_move = not (vxy <= self.xy_vel_max) if _isfinite(vxy) else False
         low_throttle = thrust_sp <= self.thr_min + (hover_thrust - self.thr_min) * 0.3
         self.in_descend = _isfinite(vz_sp) and vz_sp >= 1.1 * self.z_vel_max
         hit_ground = self.in_descend and not vert_move
         gc = self.ground_contact.update((low_throttle or hit_ground) and not horiz_move and not vert_move, dt)
         minimal = thrust_sp <= self.thr_min + (hover_thrust - self.thr_min) * 0.1
-        rotating = math.hypot(rates[0], rates[1]) > self.rot_max
+        rotating = math.hypot(rates[0], rates[1]) > self.rot_max * widen
         ml = self.maybe_landed.update(gc and minimal and not rotating, dt)
         self.landed_h.update(ml, dt)
 

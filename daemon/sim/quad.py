@@ -621,6 +621,9 @@ class SimQuad:
         if self._rtl_phase == "return" and math.hypot(e.pos_ned[0] - h[0], e.pos_ned[1] - h[1]) < 0.5 and \
                 math.hypot(e.vel_ned[0], e.vel_ned[1]) < 0.3:
             self._rtl_phase = "land"
+            # Landing: no altitude target any more. (Keeping the return altitude here read as
+            # "wants to take off" once landed, and the vehicle spooled up again and again.)
+            self._target = [h[0], h[1], NAN]
         if self._rtl_phase == "land":
             vz = self._land_speed(e)
             self._auto_traj((h[0], h[1], NAN), (NAN, NAN, vz), dt)
