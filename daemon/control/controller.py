@@ -198,9 +198,9 @@ class PositionController:
         dt = _float(dt_s)
         dt = clamp(dt, DT_MIN_S, DT_MAX_S) if _isf(dt) else DT_MAX_S
         pos, vel = _vec3(state.pos_ned), _vec3(state.vel_ned)
-        q = _quat(state.q_ned_frd)
         yaw = _float(state.yaw_rad)
-        if not _isf(yaw):
+        if not _isf(yaw):  # the heading from the attitude only when it is not given
+            q = _quat(state.q_ned_frd)
             yaw = cm.yaw_from_quat(q) if q else NAN
         try:
             armed = bool(state.armed)
