@@ -13,6 +13,7 @@ import math
 import pytest
 
 from daemon.sim.testing import start_sim
+from tests.ops.helpers import wait_takeoff
 from tests.service.harness import daemon_process, dist
 
 pytestmark = pytest.mark.timeout(240)
@@ -54,8 +55,7 @@ def test_two_sims_two_daemons_fly_side_by_side(tmp_path):
             rep = daemons[k].ctl("takeoff", alt_m=alt)
             assert rep["ok"], (k, rep)
         for k, (alt, _) in plan.items():
-            daemons[k].wait_ready(lambda s: s["state"] == "engaged")
-            tr = sims[k].control.wait_for(lambda t: t["pos_ned"][2] < ground[k][2] - (alt - 0.3) and abs(t["vel_ned"][2]) < 0.2, 25.0)
+            tr = wait_takeoff(daemons[k], sims[k], ground[k][2], alt)
             assert not tr["crashed"] and tr["mode"] == "OFFBOARD"
             print(f"{k}: airborne at {ground[k][2] - tr['pos_ned'][2]:.2f} m")
 

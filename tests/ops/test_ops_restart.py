@@ -19,6 +19,7 @@ from typing import Any, Iterator
 import pytest
 
 from daemon.sim.testing import SimHandle, start_sim
+from tests.ops.helpers import wait_takeoff
 from tests.service.harness import HOLD, DaemonProc, daemon_process, dist
 
 pytestmark = pytest.mark.timeout(240)
@@ -50,8 +51,7 @@ def crash_and_restart(tmp: str) -> Iterator[Restarted]:
         with daemon_process(sim, tmp=tmp) as d1:
             d1.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN")
             assert d1.ctl("takeoff", alt_m=2.5)["ok"]
-            d1.wait_ready(lambda s: s["state"] == "engaged")
-            sim.control.wait_for(lambda t: t["pos_ned"][2] < ground[2] - 2.2 and abs(t["vel_ned"][2]) < 0.2, 25.0)
+            wait_takeoff(d1, sim, ground[2], 2.5)
             rep = d1.ctl("goto", n=4.0, e=0.0, d=ground[2] - 2.5)
             assert rep["ok"], rep
             # kill it mid-leg, while the vehicle moves under our control
@@ -109,11 +109,9 @@ def test_sigkill_while_flying_then_restart_reattaches_without_disturbing(tmp_pat
         assert "ready" in ev and "engaged" not in ev
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "DAEMON/CONTROL bug (found by OPS): a freshly started daemon that engages a vehicle already in "
-    "the air streams idle thrust (0.001, then a spool-up ramp) and PX4 -- still intending OFFBOARD "
-    "after the offboard-loss failsafe -- flies it at once: the vehicle falls 2.5 m and crashes"))
 def test_restarted_daemon_can_take_the_flying_vehicle_back_without_a_bump(tmp_path):
+    """The new daemon engages the vehicle it found flying: no spool-up from idle (a fresh law
+    would treat it as on the ground: it fell 2.5 m and crashed before restart_in_air), no bump."""
     with crash_and_restart(str(tmp_path)) as r:
         sim, d2 = r.sim, r.daemon
         sim.control.sleep_sim(2.0)  # landed_state/armed known from the 1 Hz messages
@@ -128,5 +126,6 @@ def test_restarted_daemon_can_take_the_flying_vehicle_back_without_a_bump(tmp_pa
             if tr["t_s"] >= t0 + 5.0:
                 break
         st = d2.ctl("status")["state"]
+        print(f"re-engaged after the restart: worst distance from the held position {worst:.3f} m over 5 s sim")
         assert st["state"] == "engaged" and tr["mode"] == "OFFBOARD", (st["state"], tr["mode"])
         assert worst < HOLD_MARGIN_M + 0.2
