@@ -70,10 +70,7 @@ def test_other_offboard_loss_actions(action: int, mode: str) -> None:
     run(ap, 30.0)
     tr = ap.tr()
     assert tr.on_ground and not tr.crashed  # each ends on the ground
-    if action != 3:
-        # (RTL: SimQuad's land detector does not report "landed" at the end of its RTL yet, so
-        # the auto-disarm cannot be checked there; reported to SIM-PHYSICS)
-        assert not ap.commander.armed
+    assert not ap.commander.armed  # ... landed and auto-disarmed (RTL too)
 
 
 def test_rtl_close_to_home_lands_without_climbing() -> None:
@@ -88,7 +85,9 @@ def test_rtl_close_to_home_lands_without_climbing() -> None:
         highest = max(highest, -a.tr().pos_ned[2])
     run(ap, 30.0, watch)
     assert highest < top + 0.5  # RTL_RETURN_ALT 30 m is not flown within RTL_MIN_DIST 10 m
-    assert ap.tr().on_ground and not ap.tr().crashed and ap.commander.nav.name == "AUTO_RTL"
+    assert ap.tr().on_ground and not ap.tr().crashed
+    # landed and auto-disarmed, then the commander shows Hold on the ground, as PX4 after LAND
+    assert not ap.commander.armed and ap.commander.nav.name == "AUTO_LOITER"
 
 
 def test_battery_emergency_lands() -> None:
