@@ -102,3 +102,4 @@ def test_readme_install_and_demo_command_in_a_fresh_venv(tmp_path):
         assert (demo / "flight.png").exists()
     else:
         print("NOTE: the daemon does not record ULog flight logs yet (recorder not wired); checked daemon.log only")
+    shutil.rmtree(src / ".venv", ignore_errors=True)  # ~200 MB; kept when the test fails, for a look
