@@ -31,6 +31,7 @@ EPILOG = """exit status (sysexits):
   65  bad input data (e.g. a corrupt flight log)
   69  unavailable (no vehicle, daemon not running)
   70  internal software error
+  73  an output file could not be created (plot, demo)
   78  configuration error
 """
 

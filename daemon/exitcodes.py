@@ -6,4 +6,5 @@ USAGE = 64  # EX_USAGE: bad command line
 DATAERR = 65  # EX_DATAERR: bad input data (e.g. a corrupt flight log)
 UNAVAILABLE = 69  # EX_UNAVAILABLE: the vehicle or the daemon could not be reached
 SOFTWARE = 70  # EX_SOFTWARE: an internal error
+CANTCREAT = 73  # EX_CANTCREAT: an output file or directory could not be created
 CONFIG = 78  # EX_CONFIG: the configuration is invalid
