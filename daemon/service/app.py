@@ -463,16 +463,7 @@ class App:
             if self.recorder is not None:
                 self.recorder.controller_reset(now)
             return
-        restart = getattr(self.controller, "restart_in_air", None)
-        if callable(restart):
-            restart()
-        else:
-            # Until the law has an API for it: the same effect through its documented parts
-            # (PositionControl.reset_integral) and its mode-entry rule (a mode change holds here).
-            c: Any = self.controller
-            c._pc.reset_integral()
-            c._mode = None
-            c._vel_prev = None
+        self.controller.restart_in_air()
         if self.recorder is not None:
             self.recorder.controller_state(now, self.controller)
 
