@@ -156,7 +156,7 @@ class LimitsConfig:
 class SocketConfig:
     path: str | None = _f(None, "control socket; null = $RUNTIME_DIRECTORY/offboardd.sock, "
                           "else /run/offboardd/offboardd.sock")
-    mode: int = _f(0o660, "file mode of the socket (octal in YAML: 0o660 or '0660')", 0, 0o777)
+    mode: int = _f(0o660, "file mode of the socket (octal in YAML: 0o660 or '0660'; no world bits)", 0, 0o777)
     max_clients: int = _f(8, "simultaneous client connections", 1, 256)
 
 
@@ -582,6 +582,9 @@ def _cross_checks(ctx: _Ctx, cfg: Config, data: Mapping[str, Any]) -> None:
             raise ctx.error(("socket", "path"), f"{sock!r} must be an absolute path")
         if len(os.fsencode(sock)) > 107:  # sun_path is 108 bytes with the terminating NUL
             raise ctx.error(("socket", "path"), "longer than 107 bytes, the limit of a Unix socket path")
+    if cfg.socket.mode & 0o007:  # the socket flies the vehicle: other users must not get in (issue 8)
+        raise ctx.error(("socket", "mode"), f"{cfg.socket.mode:#o} gives other users access (world bits "
+                                            f"{cfg.socket.mode & 0o007:#o}); use 0o660 or stricter")
     # The failsafe must not fire on a tilt the controller itself is allowed to command.
     tilt_air_deg = math.degrees(cfg.params().tilt_max_air_rad)
     if cfg.failsafe.tilt_max_deg <= tilt_air_deg + 1e-9:
