@@ -35,10 +35,14 @@ def main(args: argparse.Namespace) -> int:
         return exitcodes.CONFIG
     setup_from_config(cfg.log)
     from daemon.service.app import App
+    from daemon.service.socket_server import SocketRefused
 
     try:
         app = App(cfg, path, socket_path=args.socket, overrides={"profile": args.profile, "url": args.connect})
         return asyncio.run(app.run())
+    except SocketRefused as e:  # a world-accessible mode, a path taken by another user or a live daemon
+        print(f"offboardd run: {e}", file=sys.stderr)
+        return e.exit_code
     except (RuntimeError, OSError) as e:  # another daemon on the socket, no permission for its directory
         print(f"offboardd run: {e}", file=sys.stderr)
         return exitcodes.UNAVAILABLE

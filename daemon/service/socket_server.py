@@ -5,6 +5,11 @@ daemon refuses, changes nothing. Lines are bounded (``limits.max_request_bytes``
 is answered with an error and the connection is closed (there is no way to find the next line
 start without reading the rest). At most ``max_clients`` connections; one more is told so and
 closed.
+
+The socket flies the vehicle, so it is refused at start-up (``SocketRefused``, the daemon exits)
+when the mode asked for lets other users in (world bits), when the path is taken by a file of
+another user or by something that is not a socket, and when the socket created does not end up
+with exactly the mode asked for and our own uid.
 """
 
 from __future__ import annotations
@@ -19,8 +24,17 @@ from typing import Any
 import structlog
 
 from daemon import commands as C
+from daemon import exitcodes
 
 log = structlog.get_logger("offboardd.socket")
+
+
+class SocketRefused(RuntimeError):
+    """The control socket cannot be served safely; ``exit_code`` is the sysexits code to exit with."""
+
+    def __init__(self, message: str, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 class Server:
@@ -35,6 +49,9 @@ class Server:
         self.rejected = 0
 
     async def start(self) -> None:
+        if self.mode & 0o007 or not 0 <= self.mode <= 0o777:
+            raise SocketRefused(f"control socket {self.path}: mode {self.mode:#o} gives other users access "
+                                "(world bits); use 0o660 or stricter", exitcodes.CONFIG)
         _remove_stale(self.path)
         parent = os.path.dirname(self.path) or "."
         os.makedirs(parent, exist_ok=True)
@@ -45,6 +62,10 @@ class Server:
         finally:
             os.umask(old)
         os.chmod(self.path, self.mode)
+        problem = _check_created(self.path, self.mode)
+        if problem:
+            await self.close()
+            raise SocketRefused(f"control socket {self.path}: {problem}; refusing to serve it", exitcodes.CANTCREAT)
         log.info("socket_listening", path=self.path, mode=oct(self.mode))
 
     async def close(self) -> None:
@@ -116,14 +137,33 @@ class Server:
         return C.encode_ok(result)
 
 
-def _remove_stale(path: str) -> None:
-    """Remove a socket file left by a dead daemon; refuse to start beside a live one."""
+def _check_created(path: str, mode: int) -> str:
+    """What is wrong with the socket just created at ``path`` ('' = nothing)."""
     try:
-        st = os.stat(path)
+        st = os.lstat(path)
+    except OSError as e:
+        return f"cannot stat it after creating it: {e}"
+    if not stat.S_ISSOCK(st.st_mode):
+        return "is not a socket after creating it"
+    if st.st_uid != os.geteuid():
+        return f"owned by uid {st.st_uid}, not by the daemon (uid {os.geteuid()})"
+    if stat.S_IMODE(st.st_mode) != mode:
+        return f"has mode {stat.S_IMODE(st.st_mode):#o}, not the {mode:#o} asked for"
+    return ""
+
+
+def _remove_stale(path: str) -> None:
+    """Remove a socket file left by a dead daemon of ours; refuse to start beside a live one, or
+    when the path is another user's file or not a socket (those are left alone)."""
+    try:
+        st = os.lstat(path)
     except FileNotFoundError:
         return
     if not stat.S_ISSOCK(st.st_mode):
-        raise RuntimeError(f"{path} exists and is not a socket")
+        raise SocketRefused(f"{path} exists and is not a socket", exitcodes.CANTCREAT)
+    if st.st_uid != os.geteuid():
+        raise SocketRefused(f"{path} is a socket owned by uid {st.st_uid}, not by the daemon (uid {os.geteuid()}); "
+                            f"mode {stat.S_IMODE(st.st_mode):#o}", exitcodes.CANTCREAT)
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
         s.settimeout(0.2)
@@ -133,7 +173,7 @@ def _remove_stale(path: str) -> None:
         return
     finally:
         s.close()
-    raise RuntimeError(f"another daemon is serving {path}")
+    raise SocketRefused(f"another daemon is serving {path}", exitcodes.UNAVAILABLE)
 
 
 async def serve(app: Any, path: str, mode: int, max_clients: int) -> Server:

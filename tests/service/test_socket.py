@@ -130,3 +130,71 @@ def test_live_socket_is_not_stolen_and_stale_one_is_replaced():
             assert (await _req(app.socket_path, b'{"cmd": "status"}\n'))["ok"]
             await srv.close()
     asyncio.run(main())
+
+
+def test_world_accessible_mode_refused_before_a_socket_exists():
+    """A mode with world bits is refused twice over: by config validation and by the server
+    itself (exit code EX_CONFIG), before any socket file exists."""
+    from daemon import exitcodes
+    from daemon.config import ConfigError
+    from daemon.service.socket_server import SocketRefused
+
+    for mode in ("0o666", "0o662", "0o664", "0o661"):
+        with pytest.raises(ConfigError, match=r"socket\.mode: 0o66\d gives other users access"):
+            loads(f"socket:\n  mode: {mode}\n", "t.yaml")
+    assert loads("socket:\n  mode: 0o600\n", "t.yaml").socket.mode == 0o600
+
+    async def main():
+        with tempfile.TemporaryDirectory() as tmp:
+            app = _app(tmp)
+            for mode in (0o666, 0o662, 0o604):
+                with pytest.raises(SocketRefused, match=f"{app.socket_path}: mode {mode:#o}") as ei:
+                    await serve(app, app.socket_path, mode, 4)
+                assert ei.value.exit_code == exitcodes.CONFIG
+                assert not os.path.exists(app.socket_path)
+    asyncio.run(main())
+
+
+def test_socket_created_with_another_mode_is_refused(monkeypatch):
+    """The mode is checked on the socket actually created: if it is not what was asked for
+    (here chmod is made to widen it), the daemon refuses to serve and removes it."""
+    from daemon import exitcodes
+    from daemon.service.socket_server import SocketRefused
+
+    real_chmod = os.chmod
+    monkeypatch.setattr(os, "chmod", lambda p, m, **kw: real_chmod(p, 0o666, **kw))
+
+    async def main():
+        with tempfile.TemporaryDirectory() as tmp:
+            app = _app(tmp)
+            with pytest.raises(SocketRefused, match="has mode 0o666, not the 0o660 asked for") as ei:
+                await serve(app, app.socket_path, 0o660, 4)
+            assert ei.value.exit_code == exitcodes.CANTCREAT
+            assert not os.path.exists(app.socket_path)
+    asyncio.run(main())
+
+
+def test_path_that_is_not_a_socket_or_not_ours_is_left_alone():
+    from daemon import exitcodes
+    from daemon.service.socket_server import SocketRefused
+
+    async def main():
+        with tempfile.TemporaryDirectory() as tmp:
+            app = _app(tmp)
+            with open(app.socket_path, "w") as f:
+                f.write("not a socket")
+            with pytest.raises(SocketRefused, match="is not a socket") as ei:
+                await serve(app, app.socket_path, 0o660, 4)
+            assert ei.value.exit_code == exitcodes.CANTCREAT
+            assert open(app.socket_path).read() == "not a socket"
+            if os.geteuid() == 0:  # a dead socket of another user is not unlinked
+                os.unlink(app.socket_path)
+                import socket as so
+                s = so.socket(so.AF_UNIX, so.SOCK_STREAM)
+                s.bind(app.socket_path)
+                s.close()
+                os.chown(app.socket_path, 65534, 65534)
+                with pytest.raises(SocketRefused, match="owned by uid 65534") as ei:
+                    await serve(app, app.socket_path, 0o660, 4)
+                assert ei.value.exit_code == exitcodes.CANTCREAT and os.stat(app.socket_path).st_uid == 65534
+    asyncio.run(main())
