@@ -131,16 +131,20 @@ def acc_to_thrust(acc: Vec3, hover_thrust: float, tilt_max: float, thr_min: floa
     return (bz[0] * collective, bz[1] * collective, bz[2] * collective)
 
 
-def thrust_priority(thr: Vec3, thr_max: float, xy_margin: float, tilt_max: float = math.pi / 2) -> Vec3:
+def thrust_priority(
+    thr: Vec3, thr_max: float, xy_margin: float, tilt_max: float = math.pi / 2, thr_min: float = 0.0
+) -> Vec3:
     """Vertical thrust first, but keep a horizontal margin (MPC_THR_XY_MARG) for steering.
 
     PX4 keeps the margin even when that shortens the vertical part, which can tilt the vector
-    past the tilt limit; we also cap |xy| at |z| tan(tilt_max) so the tilt bound always holds.
+    past the tilt limit, or (margin close to MPC_THR_MAX) push the vertical part under
+    MPC_THR_MIN; we also cap |xy| at |z| tan(tilt_max) and never trade the vertical part below
+    thr_min, so both bounds always hold.
     """
     nxy = math.hypot(thr[0], thr[1])
     tmax2 = thr_max * thr_max
     alloc_xy = min(nxy, xy_margin)
-    tz = max(thr[2], -math.sqrt(max(tmax2 - alloc_xy * alloc_xy, 0.0)))
+    tz = max(thr[2], -math.sqrt(max(tmax2 - alloc_xy * alloc_xy, thr_min * thr_min)))
     rem = tmax2 - tz * tz
     max_xy = math.sqrt(rem) if rem > 0.0 else 0.0
     if tilt_max < math.pi / 2:

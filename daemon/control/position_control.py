@@ -164,7 +164,7 @@ class PositionControl:
             ez = 0.0
             sat_z = True
 
-        thr = thrust_priority(thr, thr_max, thr_xy_marg, tilt_max)
+        thr = thrust_priority(thr, thr_max, thr_xy_marg, tilt_max, thr_min_eff)
         if thr[2] <= -thr_max + 1e-9 or thr[2] >= -thr_min_eff - 1e-9:
             sat_z = True
 

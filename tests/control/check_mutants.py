@@ -103,7 +103,7 @@ def _patch(m: str) -> None:  # noqa: C901 -- one branch per mutant, on purpose
     elif m == "tilt":
         cm.limit_tilt = lambda bz, a: bz
     elif m == "priority":
-        pcm.thrust_priority = lambda thr, tmax, marg, tilt=None: thr
+        pcm.thrust_priority = lambda thr, tmax, marg, tilt=None, tmin=None: thr
     elif m == "valid":
         C.input_valid = lambda *a: True
     elif m == "failsafe":

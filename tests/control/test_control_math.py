@@ -61,6 +61,9 @@ def test_thrust_priority_margin_numbers():
     assert math.hypot(thr[0], thr[2]) == pytest.approx(1.0)
     # not saturated: untouched
     assert cm.thrust_priority((0.1, 0.1, -0.5), 1.0, 0.3) == (0.1, 0.1, -0.5)
+    # a margin as large as the maximum never trades the vertical part below the minimum
+    thr = cm.thrust_priority((0.6, 0.0, -0.3), 0.5, 0.5, thr_min=0.25)
+    assert thr[2] == pytest.approx(-0.25) and math.hypot(thr[0], thr[2]) == pytest.approx(0.5)
     # vertical within limits but total over: horizontal scaled down
     thr = cm.thrust_priority((0.8, 0.0, -0.8), 1.0, 0.3)
     assert thr[2] == -0.8 and math.hypot(thr[0], thr[2]) == pytest.approx(1.0)
