@@ -8,7 +8,9 @@ follow, a stick mode with virtual sticks, the pilot's mode switch, land; or a fa
 sim's control channel (link drop, heartbeats stop, position stop/freeze, estimator reset jump,
 packet loss, delay, gusts) or the daemon frozen by SIGSTOP/SIGCONT (its event loop and its
 watchdog thread stall together). After a failsafe or a pilot takeover it waits for the vehicle
-to settle and engages again; on the ground it takes off again.
+to settle and engages again; on the ground it takes off again. When the sim's battery runs low
+(it drains with the thrust, about 20 min of hover) it lands and swaps the vehicle: a new sim on
+the same MAVLink port (a PX4 reboot the daemon must re-attach to).
 
 Judged:
 - crashes: ground truth ``crashed`` ever true;
@@ -71,8 +73,9 @@ def nfds(pid: int) -> int:
 
 
 class Soak:
-    def __init__(self, minutes: float, seed: int, verbose: bool) -> None:
+    def __init__(self, minutes: float, seed: int, verbose: bool, battery_kill_after_s: float | None = None) -> None:
         self.minutes = minutes
+        self.battery_kill_at = battery_kill_after_s
         self.rng = random.Random(seed)
         self.verbose = verbose
         self.counts: collections.Counter[str] = collections.Counter()
@@ -116,9 +119,18 @@ class Soak:
     def sample(self) -> None:
         self.samples.append((time.monotonic(), rss_kb(self.d.proc.pid), nfds(self.d.proc.pid)))
 
+    @staticmethod
+    def battery_low(tr: dict[str, Any]) -> bool:
+        b = tr.get("battery_remaining")
+        return b is not None and b < 0.3
+
     # ------------------------------------------------------------------ actions
     def random_command(self, st: dict[str, Any], tr: dict[str, Any]) -> None:
         r = self.rng
+        if self.battery_low(tr):  # a sensible operator brings it home
+            self.ctl("land")
+            self.sleep_sim(5.0)
+            return
         home = tr.get("home_ned") or [0.0, 0.0, 0.0]
         hd = home[2] if home and home[2] is not None else 0.0
         kind = r.choices(["goto", "velocity", "hold", "waypoints", "follow", "sticks", "offboard", "land"],
@@ -198,10 +210,30 @@ class Soak:
             os.kill(self.d.proc.pid, signal.SIGCONT)
             self.sleep_sim(0.5)
 
+    def swap_battery(self) -> None:
+        """The battery is nearly empty (the sim drains it with the thrust drawn, ~20 min of hover):
+        a fresh vehicle on the same MAVLink port, i.e. a PX4 reboot the daemon must re-attach to."""
+        self.counts["battery_swaps"] += 1
+        self.say("battery swap: vehicle rebooted")
+        self.sim.close()
+        self.sim = start_sim(seed=self.rng.randrange(1 << 30), extra_args=("--mavlink-port", str(self.port)))
+        self._crashed_seen = False
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end:
+            s = self.ctl("status").get("state", {})
+            if s.get("connected") and s.get("state") == "standby" and s.get("position_age_s") is not None and s["position_age_s"] < 0.5:
+                return
+            time.sleep(0.2)
+        self.stuck.append("daemon did not re-attach to the rebooted vehicle within 60 s")
+
     def recover(self, st: dict[str, Any], tr: dict[str, Any]) -> None:
         """Not flying for us: take off from the ground, or engage again once settled."""
         if not tr["armed"]:
             if not tr["on_ground"]:
+                return
+            if self.battery_low(tr):
+                self.swap_battery()
+                self.refused_in_a_row = 0
                 return
             self.sleep_sim(0.5)
             rep = self.ctl("takeoff", alt_m=self.rng.uniform(1.5, 3.0))
@@ -240,9 +272,10 @@ class Soak:
         warm = t_start + max(20.0, self.minutes * 60.0 / 5)
         self._crashed_seen = False
         rc = None
-        with start_sim(seed=self.rng.randrange(1 << 30)) as sim:
-            self.sim = sim
-            with daemon_process(sim, tmp=tmp) as d:
+        self.sim = start_sim(seed=self.rng.randrange(1 << 30))
+        self.port = self.sim.mavlink_port
+        try:
+            with daemon_process(self.sim, tmp=tmp) as d:
                 self.d = d
                 d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN")
                 last_sample = 0.0
@@ -270,6 +303,11 @@ class Soak:
                         continue
                     self.engaging_since = None
                     self.counts["steps"] += 1
+                    if self.battery_kill_at is not None and time.monotonic() - t_start >= self.battery_kill_at and tr["armed"]:
+                        self.say("fault battery_kill")
+                        self.counts["fault_battery_kill"] += 1
+                        self.sim.control.inject("battery_kill")
+                        self.battery_kill_at = None
                     try:
                         if st["state"] == "engaged":
                             if self.rng.random() < 0.5:
@@ -294,6 +332,8 @@ class Soak:
                 events = []
                 with open(d.log_path, "rb") as f:
                     raw = f.read().decode(errors="replace")
+        finally:
+            self.sim.close()
         wall = time.monotonic() - t_start
         exc, reasons, bad_lines = 0, collections.Counter(), 0
         for line in raw.splitlines():
@@ -333,6 +373,7 @@ class Soak:
             "faults": sum(v for k, v in self.counts.items() if k.startswith("fault_")),
             "commands": sum(v for k, v in self.counts.items() if k.startswith("cmd_") and k != "cmd_status"),
             "refused": sum(v for k, v in self.counts.items() if k.endswith("_refused")),
+            "battery_swaps": self.counts["battery_swaps"],
             "log_events": len(events),
             "non_json_lines": bad_lines,
             "failsafe_reasons": dict(sorted(reasons.items())),
@@ -345,7 +386,7 @@ def soak_section(res: dict[str, Any], ok: bool, args: argparse.Namespace) -> str
     lines = [SOAK_START, "## Soak", "",
              f"`bench/soak.py --minutes {args.minutes:g} --seed {args.seed}` on {when}: **{'pass' if ok else 'FAIL'}**.", "",
              "| Figure | Value |", "|---|---|"]
-    for k in ("minutes", "steps", "commands", "refused", "faults", "crashes", "exceptions", "stuck", "exit_code",
+    for k in ("minutes", "steps", "commands", "refused", "faults", "battery_swaps", "crashes", "exceptions", "stuck", "exit_code",
               "rss_start_mb", "rss_end_mb", "rss_growth_mb", "rss_max_mb", "fds_start", "fds_end", "log_events"):
         lines.append(f"| {k} | {res[k]} |")
     lines += ["", "Faults injected: " + (", ".join(f"{k} {v}" for k, v in res["fault_counts"].items()) or "none") + ".",
@@ -374,10 +415,12 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--rss-max-mb", type=float, default=20.0, help="allowed RSS growth after the warm-up")
+    ap.add_argument("--battery-kill-after", type=float, default=None, metavar="S",
+                    help="empty the battery once, S s into the run (exercises land + battery swap/reboot early)")
     ap.add_argument("--write-doc", action="store_true", help="put the figures into docs/RELIABILITY.md")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args()
-    res = Soak(args.minutes, args.seed, not args.quiet).run()
+    res = Soak(args.minutes, args.seed, not args.quiet, args.battery_kill_after).run()
     ok = (res["crashes"] == 0 and res["exceptions"] == 0 and res["stuck"] == 0 and res["exit_code"] == 0
           and res["rss_growth_mb"] < args.rss_max_mb and res["fds_end"] - res["fds_start"] <= 2)
     print(json.dumps(res, indent=1), file=sys.stderr)
