@@ -1,6 +1,6 @@
 """A one-minute soak (bench/soak.py) in the suite: random commands, mode changes and faults
 against the sim; zero crashes, zero unhandled exceptions in the daemon's log, no stuck state,
-RSS and fds flat, a clean SIGTERM exit. The battery is emptied once 20 s in: PX4 lands, and the
+RSS and fds flat, a clean SIGTERM exit. The battery is emptied once 15 s in: PX4 lands, and the
 soak swaps the vehicle (a sim restarted on the same port: a PX4 reboot the daemon re-attaches
 to). The 30-minute soak is the same script."""
 
@@ -18,7 +18,7 @@ SOAK = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.absp
 
 
 def test_one_minute_soak():
-    p = subprocess.run([sys.executable, SOAK, "--minutes", "1", "--seed", "7", "--battery-kill-after", "20", "-q"], capture_output=True, text=True, timeout=220)
+    p = subprocess.run([sys.executable, SOAK, "--minutes", "1", "--seed", "7", "--battery-kill-after", "15", "-q"], capture_output=True, text=True, timeout=220)
     last = p.stdout.strip().splitlines()[-1]
     print(last)
     kv = dict(x.split("=", 1) for x in last.split()[1:])
