@@ -142,9 +142,11 @@ class App:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self.request_stop, sig.name)
         loop.add_signal_handler(signal.SIGHUP, self.reload)
-        from daemon.service.socket_server import serve
+        from daemon.service.socket_server import IDLE_TIMEOUT_S, serve
 
-        self._server = await serve(self, self.socket_path, self.cfg.socket.mode, self.cfg.socket.max_clients)
+        # socket.idle_timeout_s is not a config key (yet): the constant unless CONFIG adds one
+        idle_s = getattr(self.cfg.socket, "idle_timeout_s", IDLE_TIMEOUT_S)
+        self._server = await serve(self, self.socket_path, self.cfg.socket.mode, self.cfg.socket.max_clients, idle_s)
         await self.vehicle.start()
         self.vehicle.on_connection_change = self._on_connection_change
         log.info("offboardd_started", socket=self.socket_path, url=self.cfg.connection.url, profile=self.profile, rate_hz=self.cfg.control.rate_hz)

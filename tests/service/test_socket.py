@@ -198,3 +198,76 @@ def test_path_that_is_not_a_socket_or_not_ours_is_left_alone():
                     await serve(app, app.socket_path, 0o660, 4)
                 assert ei.value.exit_code == exitcodes.CANTCREAT and os.stat(app.socket_path).st_uid == 65534
     asyncio.run(main())
+
+
+def test_idle_clients_are_dropped_and_make_room_when_full():
+    """Clients that connect and hang (nothing, or half a line) are dropped after the idle
+    timeout; when all slots are taken, the one idle longest makes room for a newcomer."""
+    async def main():
+        with tempfile.TemporaryDirectory() as tmp:
+            app = _app(tmp)
+            srv = await serve(app, app.socket_path, 0o660, 4, idle_timeout_s=0.5, evict_idle_s=60.0)
+            try:
+                r, w = await _client(app.socket_path)
+                w.write(b'{"cmd": "hold"')  # half a line, then silence
+                await w.drain()
+                rep = json.loads(await asyncio.wait_for(r.readline(), 10.0))
+                assert not rep["ok"] and "no complete request for 0.5 s" in rep["error"], rep
+                assert await asyncio.wait_for(r.read(), 5.0) == b""  # closed
+                w.close()
+                assert srv.dropped_idle == 1 and not srv.clients
+            finally:
+                await srv.close()
+
+            srv = await serve(app, app.socket_path, 0o660, 4, idle_timeout_s=60.0, evict_idle_s=0.2)
+            try:
+                hung = [await _client(app.socket_path) for _ in range(4)]
+                while len(srv.clients) < 4:
+                    await asyncio.sleep(0.01)
+                await asyncio.sleep(0.3)  # all four idle longer than evict_idle_s
+                rep = await _req(app.socket_path, b'{"cmd": "status"}\n')
+                assert rep["ok"], rep  # served although max_clients were connected
+                told = [json.loads(await asyncio.wait_for(r_.readline(), 5.0)) for r_, _ in hung[:1]]
+                assert not told[0]["ok"] and "dropped for a new one" in told[0]["error"], told
+                assert await asyncio.wait_for(hung[0][0].read(), 5.0) == b""
+                assert srv.dropped_idle == 1
+                for _, w_ in hung:
+                    w_.close()
+            finally:
+                await srv.close()
+    asyncio.run(main())
+
+
+def test_a_flood_on_one_connection_yields_to_the_loop_between_requests():
+    """Lines already buffered are answered one per loop turn: a task sharing the loop (the
+    control task) gets a turn between any two requests of a flood, however fast it arrives."""
+    async def main():
+        with tempfile.TemporaryDirectory() as tmp:
+            # the default line limit (1 MiB): the reader buffers up to twice that, so a whole
+            # flood can sit in its buffer (a small limit would throttle reading by itself)
+            app = App(loads("socket:\n  max_clients: 4\n", "t.yaml"), None, socket_path=os.path.join(tmp, "s.sock"), env={})
+            srv = await serve(app, app.socket_path, 0o660, 4)
+            answered_at_turn: list[int] = []  # requests answered so far, at each turn of the other task
+
+            async def other_task():
+                while True:
+                    answered_at_turn.append(srv.requests)
+                    await asyncio.sleep(0)
+
+            t = asyncio.create_task(other_task())
+            try:
+                # short replies (below the transport's high-water mark, so drain() never has to
+                # wait and cannot be what yields) to requests that are all buffered at once
+                n = 600
+                r, w = await _client(app.socket_path)
+                w.write(b"".join(b'{"cmd": "status"}\n' if i % 100 == 0 else b'{"cmd": "goto", "n": "x"}\n' for i in range(n)))
+                await w.drain()
+                reps = [json.loads(await asyncio.wait_for(r.readline(), 10.0)) for _ in range(n)]
+                assert [x["ok"] for x in reps] == [i % 100 == 0 for i in range(n)]
+                w.close()
+                burst = max(b - a for a, b in zip(answered_at_turn, answered_at_turn[1:]))
+                assert burst <= 2, f"{burst} requests answered without the loop giving another task a turn"
+            finally:
+                t.cancel()
+                await srv.close()
+    asyncio.run(main())
