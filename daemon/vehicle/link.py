@@ -131,6 +131,8 @@ class Vehicle:
         # newest samples
         self.odom: tm.Latest[tm.Odometry] = tm.Latest()
         self.lpn: tm.Latest[tm.Odometry] = tm.Latest()
+        self.position_repeats = 0  # position messages dropped for repeating their vehicle timestamp
+        self._repeating: dict[str, int] = {}  # message name -> repeats in the current run
         self.att: tm.Latest[tuple[Any, ...]] = tm.Latest()  # (q array, vehicle t_s)
         self.heartbeat: tm.Latest[tuple[bool, str]] = tm.Latest()  # (armed, flight mode)
         self.health: tm.Latest[Any] = tm.Latest()
@@ -258,10 +260,25 @@ class Vehicle:
         od = tm.decode_odometry(json.loads(msg.fields_json))
         if od.quality > 0:
             self._quality_used = True
-        self.odom.put(od)
+        self._note_repeat("ODOMETRY", od, tm.put_estimate(self.odom, od))
 
     def _on_lpn(self, msg: MavlinkMessage, _ud: Any) -> None:
-        self.lpn.put(tm.decode_local_position_ned(json.loads(msg.fields_json)))
+        od = tm.decode_local_position_ned(json.loads(msg.fields_json))
+        self._note_repeat("LOCAL_POSITION_NED", od, tm.put_estimate(self.lpn, od))
+
+    def _note_repeat(self, name: str, od: tm.Odometry, stored: bool) -> None:
+        """Count position messages that repeat their vehicle timestamp; log the first of a run
+        (the failsafe acts on the age; this says why the stream went stale)."""
+        if stored:
+            if name in self._repeating:
+                log.info("position_timestamp_advancing", message=name, vehicle_t_s=od.t_s, repeats=self._repeating.pop(name))
+            return
+        self.position_repeats += 1
+        n = self._repeating.get(name, 0)
+        self._repeating[name] = n + 1
+        if n == 0:
+            log.warning("position_timestamp_repeated", message=name, vehicle_t_s=od.t_s,
+                        why="messages keep coming but the vehicle time does not advance (frozen estimate?)")
 
     def _on_rc(self, msg: MavlinkMessage, _ud: Any) -> None:
         self.rc.put(json.loads(msg.fields_json))

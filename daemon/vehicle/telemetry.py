@@ -66,6 +66,22 @@ class Odometry:
     quality: int = -1  # ODOMETRY.quality: 0 = invalid/unknown, -1 = failed, 1..100 = ok
 
 
+def put_estimate(latest: Latest[Odometry], od: Odometry, t_mono: float | None = None) -> bool:
+    """Store a position estimate unless it repeats the vehicle timestamp of the one stored.
+
+    A repeat (same vehicle time: a frozen estimator or a link replaying its last message) is
+    not new information, so it must not refresh the arrival time: the sample then ages, and the
+    position_stale failsafe sees a frozen stream as stale although messages keep arriving. A
+    timestamp going backwards is taken (the vehicle rebooted), and so is a NaN one (no time to
+    compare). Returns False for a repeat.
+    """
+    prev, _ = latest.get()
+    if prev is not None and od.t_s == prev.t_s:
+        return False
+    latest.put(od, t_mono)
+    return True
+
+
 def rotate_frd_to_ned(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     w, x, y, z = q
     r = np.array(
