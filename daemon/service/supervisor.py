@@ -285,6 +285,10 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
         return "vehicle not healthy (local position not ok)"
     if not obs.att_valid:
         return "attitude estimate invalid"
+    # The battery_low failsafe would land the vehicle right after: refuse up front instead of
+    # arming (or taking over a flying vehicle) only to send it a Land.
+    if _enabled(limits.battery_land_pct) and math.isfinite(obs.battery_pct) and obs.battery_pct < limits.battery_land_pct:  # type: ignore[operator]
+        return f"battery {obs.battery_pct:.0f} % below failsafe.battery_land_pct {limits.battery_land_pct:g} %"
     for axis, i, rng in (("north", 0, limits.geofence_north_m), ("east", 1, limits.geofence_east_m), ("down", 2, limits.geofence_down_m)):
         if _outside(obs.pos_ned[i], rng) > 0.0:
             return f"outside the geofence ({axis} {obs.pos_ned[i]:.2f} m not in [{rng[0]}, {rng[1]}])"  # type: ignore[index]

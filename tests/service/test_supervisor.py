@@ -117,7 +117,8 @@ def test_never_arms_in_mission_rtl_land(mode):
 
 @pytest.mark.parametrize(
     "kw, word",
-    [({"pos_valid": False}, "invalid"), ({"pos_age_s": 0.5}, "stale"), ({"healthy": False}, "healthy"), ({"connected": False}, "connected")],
+    [({"pos_valid": False}, "invalid"), ({"pos_age_s": 0.5}, "stale"), ({"healthy": False}, "healthy"), ({"connected": False}, "connected"),
+     ({"battery_pct": 14.0}, "below failsafe.battery_land_pct 15")],
 )
 def test_engage_refused_changes_nothing(kw, word):
     r = Run()
@@ -127,6 +128,16 @@ def test_engage_refused_changes_nothing(kw, word):
     st = r.ev(S.EngageRequest(Mode.OFFBOARD))
     assert st.error and word in st.error
     assert r.sv.state == before.state and not r.kinds(S.StartOffboard) and not r.kinds(S.Arm)
+
+
+def test_takeoff_refused_below_battery_land_threshold_before_arming():
+    r = Run()
+    r.tick(armed=False, flight_mode="HOLD", battery_pct=14.0)
+    st = r.ev(S.EngageRequest(Mode.AUTO, arm=True))
+    assert st.error and "battery 14 %" in st.error
+    assert not r.kinds(S.Arm) and r.sv.state == S.State.STANDBY
+    r.tick(armed=False, flight_mode="HOLD", battery_pct=15.0)  # at the threshold: allowed (the failsafe is "below")
+    assert not r.ev(S.EngageRequest(Mode.AUTO, arm=True)).error and r.kinds(S.Arm)
 
 
 def test_engage_not_confirmed_times_out_to_hold():
