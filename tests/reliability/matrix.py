@@ -35,7 +35,7 @@ from daemon.control.types import Mode
 from daemon.service import supervisor as S
 from daemon.sim.testing import SimHandle, start_sim
 from daemon.vehicle.link import CommandError
-from tests.service.harness import Harness, daemon_process, daemon_with_sim, dist
+from tests.service.harness import BASE_CONFIG, Harness, daemon_process, daemon_with_sim, dist
 
 HOLD = "AUTO_LOITER"
 LAND = "AUTO_LAND"
@@ -421,7 +421,12 @@ async def row_offboard_refused() -> Result:
         check(h.app.sv.state == S.State.STANDBY, f"daemon state {h.app.sv.state}")
         check(set(track.modes) == {HOLD}, f"vehicle left Hold: {track.modes}")
         check(track.max_dev_m < 0.5, f"vehicle moved {track.max_dev_m:.2f} m")
-        check(not h.app.vehicle.streaming, "setpoint stream still running after the refusal")
+        # ground truth of the stream: attitude setpoints still arriving at the vehicle?
+        n0 = (await asyncio.to_thread(h.sim.control.status))["links"]["onboard"]["received"].get("SET_ATTITUDE_TARGET", 0)
+        await watch_for(h, 2.0, track)
+        n1 = (await asyncio.to_thread(h.sim.control.status))["links"]["onboard"]["received"].get("SET_ATTITUDE_TARGET", 0)
+        check(n1 == n0, f"a stale setpoint stream keeps reaching the vehicle after the refused engage: {n1 - n0} SET_ATTITUDE_TARGET in 2 s "
+                        f"(a switch to OFFBOARD by anyone would fly it until the daemon's re-take Hold)")
         await daemon_alive(h)
         return Result(True, None, f"standby, vehicle kept in Hold (dev {track.max_dev_m:.2f} m)", ("engage_failed: COMMAND_DENIED",))
 
@@ -557,6 +562,46 @@ async def row_loop_stall() -> Result:
         return Result(True, dt, f"watchdog trips {h.app.watchdog.trips}; no re-take; re-engaged", (reason,))
 
     return await body()
+
+
+async def row_disk_full() -> Result:
+    """The flight log's directory on a tiny tmpfs (root only: mount), nearly full before the
+    flight: the recorder's writes fail with ENOSPC mid-flight."""
+    import subprocess
+
+    mnt = tempfile.mkdtemp(prefix="offboardd-diskfull-")
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", mnt], capture_output=True, text=True)
+    if p.returncode != 0:
+        os.rmdir(mnt)
+        return Result(False, None, f"not injected: needs root to mount a tmpfs ({p.stderr.strip()[:120]})", (), injected=False)
+    try:
+        with open(os.path.join(mnt, "filler"), "wb") as f:  # leave about 24 KiB free
+            f.write(b"\0" * (512 * 1024 - 24 * 1024))
+
+        # harness.BASE_CONFIG already has a `log:` section (a second one is a duplicate key)
+        tops = [ln for ln in BASE_CONFIG.splitlines() if ln and not ln[0].isspace()]
+        extra = (f"  flight_log_dir: {mnt}\n" if tops and tops[-1].startswith("log:") else f"log:\n  flight_log_dir: {mnt}\n")
+
+        @inproc(config=extra)
+        async def body(h: Harness, track: Track) -> Result:
+            rec = h.app.recorder
+            check(rec is not None, "flight recorder not configured")
+            tr = await until_truth(h, lambda t: rec.status().failed, 30.0, track)  # type: ignore[union-attr]
+            check(tr is not None, f"the flight log never hit the full disk: {rec.status()}")  # type: ignore[union-attr]
+            t_full = tr["t_s"]  # type: ignore[index]
+            track.p0, track.max_dev_m = list(tr["pos_ned"]), 0.0  # type: ignore[index]
+            await watch_for(h, 5.0, track)
+            check(h.app.sv.state == S.State.ENGAGED and track.modes[-1] == "OFFBOARD", f"flight disturbed: {h.app.sv.state} {track.modes} {failsafe_reason(h)}")
+            check(track.max_dev_m < 0.3, f"moved {track.max_dev_m:.2f} m after the disk filled")
+            check(failsafe_reason(h) is None, f"failsafe {failsafe_reason(h)}")
+            await daemon_alive(h)
+            return Result(True, None, f"flight_log_failed at {t_full:.1f} s sim (ENOSPC); flew on engaged, dev {track.max_dev_m:.2f} m over 5 s", ("flight_log_failed",))
+
+        return await body()
+    finally:
+        subprocess.run(["umount", "-l", mnt], capture_output=True)
+        with contextlib.suppress(OSError):
+            os.rmdir(mnt)
 
 
 # ---------------------------------------------------------------------------- rows: process
@@ -711,8 +756,8 @@ ROWS: tuple[Row, ...] = (
         "Hold, then exit 0 within 2 s", 2.0, row_sigterm),
     Row("reload_broken", "config reload with a broken file", "config file made invalid YAML, SIGHUP",
         "reload_rejected, old config keeps flying (dev < 0.3 m)", None, row_reload_broken),
-    Row("disk_full_flight_log", "disk full for the flight log", "-", "flight log write fails, flight unaffected", None, None,
-        needs="the daemon to record flight logs (daemon/service never uses daemon.flightlog; log.flight_log_dir is parsed but unused), then a tmpfs/ENOSPC injection"),
+    Row("disk_full_flight_log", "disk full for the flight log", "log.flight_log_dir on a 512 KiB tmpfs filled to 24 KiB free before the flight (root: mount)",
+        "flight_log_failed logged, the flight unaffected: engaged in OFFBOARD within 0.3 m, no failsafe, daemon running", None, row_disk_full),
 )
 
 
