@@ -37,8 +37,8 @@ HEADER = """# Benchmarks
 
 Every figure here comes from a script under `bench/` that prints it (last line
 `name key=value ...`) and writes its own section of this file; rerun them all with
-`/work/venv/bin/python bench/bench_docs.py --all` (about 45 min: runtime 60 s per rate and a
-10-min soak, the full flight-quality set), or one script with its own `--write-docs`.
+`/work/venv/bin/python bench/bench_docs.py --all` (about 70 min: runtime 60 s per rate and a
+10-min soak ~16 min, the full flight-quality set ~52 min), or one script with its own `--write-docs`.
 
 The machine these were measured on has 2 cores shared with other engineers' test runs: the
 load average is recorded with each figure, and the timing figures (jitter, latency, CPU) are

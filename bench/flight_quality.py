@@ -487,8 +487,9 @@ WHY = {
     "failsafe_max_dev": "Not the same event for both: for offboardd the vehicle stops sending position, the daemon "
                         "detects it (position_stale, 0.3 s) and hands over to Hold, where PX4's position controller "
                         "starts cold (no integrator state); for px4 the setpoint stream stops and PX4, already "
-                        "flying its own warm controller, switches to Hold after COM_OF_LOSS_T. The deviation is the "
-                        "cold start of PX4's Hold, not our controller.",
+                        "flying its own warm controller, switches to Hold after COM_OF_LOSS_T. The extra deviation "
+                        "comes from that hand-over (0.3 s flown on the last position, then PX4's Hold starting cold), "
+                        "not from tracking.",
 }
 
 
