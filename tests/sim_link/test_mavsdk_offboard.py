@@ -10,6 +10,7 @@ import asyncio
 import csv
 import math
 import os
+from pathlib import Path
 import statistics
 
 import pytest
@@ -21,7 +22,8 @@ from daemon.sim.models import get_model
 from daemon.sim.testing import start_sim
 from tests.sim_link.helpers import Collector, connect, direct_fields, dist
 
-DATA = "/work/shared/data/px4-sitl-sih"
+# shared/ beside the repository (CI lays a copy beside its clone); PX4_SIH_DATA overrides.
+DATA = os.environ.get("PX4_SIH_DATA", str(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "px4-sitl-sih"))
 
 
 def px4_loss_delay_s(phase: str, nav: str) -> float:

@@ -11,7 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-DATA_DIR = Path(os.environ.get("PX4_SIH_DATA", "/work/shared/data/px4-sitl-sih"))
+# The reference traces live in the read-only shared/ folder beside the repository
+# (CI lays a copy of it beside its clone); PX4_SIH_DATA overrides.
+DATA_DIR = Path(os.environ.get("PX4_SIH_DATA", str(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "px4-sitl-sih")))
 
 
 @functools.lru_cache(maxsize=None)
