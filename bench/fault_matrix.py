@@ -140,8 +140,9 @@ def main() -> int:
     wall = time.monotonic() - t0
     if not args.no_write and not args.only:
         os.makedirs(os.path.dirname(DOC), exist_ok=True)
-        with open(DOC, "w") as f:
-            f.write(render(results, wall, existing_section(SOAK_START, SOAK_END), existing_section(NOTES_START, NOTES_END)))
+        text = render(results, wall, existing_section(SOAK_START, SOAK_END), existing_section(NOTES_START, NOTES_END))
+        with open(DOC, "w") as f:  # read the kept sections first: opening for writing truncates
+            f.write(text)
         print(f"wrote {DOC}", file=sys.stderr)
     passed = sum(r.passed for _, r in results)
     failed = sum(r.injected and not r.passed for _, r in results)
