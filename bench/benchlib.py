@@ -139,6 +139,9 @@ def daemon_proc(sim: Any, config: str, record: str | None = None) -> Iterator[An
         yield d
     finally:
         d.kill()
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def stop_daemon(d: Any, timeout_s: float = 15.0) -> int | None:
