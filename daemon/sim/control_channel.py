@@ -41,6 +41,8 @@ FAULTS = {
     "motor_fail": "motor: 0..3 -- that motor stops",
     "clear": "link -- all link faults off",
 }
+_LINK_FAULTS = frozenset(("link_drop", "link_delay", "packet_loss", "heartbeat_stop", "position_stop",
+                          "position_freeze", "clear"))
 
 
 class RequestError(ValueError):
@@ -188,7 +190,9 @@ class ControlHandler:
             raise RequestError(f"field 'fault' must be one of {', '.join(FAULTS)}, got {fault!r}")
         ap = self.ap
         q = ap.quad
-        links = self._links(req)
+        # Only the link faults need a link: vehicle faults (wind, motor, ...) work on an
+        # Autopilot without links too (in-process use).
+        links = self._links(req) if fault in _LINK_FAULTS else []
         on = _bool(req, "on", True)
         if fault == "link_drop":
             for lk in links:
@@ -251,7 +255,7 @@ def set_wind(quad: Any, mean_ned: tuple[float, float, float], gust: float) -> No
 
         quad.set_wind(Wind(mean_ned=tuple(mean_ned), gust_m_s=gust))
     except (ImportError, TypeError):
-        quad.set_wind(mean_ned, gust)
+        quad.set_wind(*mean_ned, gust_m_s=gust)
 
 
 class ControlServer:

@@ -89,6 +89,13 @@ class Physics:
         self._drain_per_s = 1.0 / model.battery_hover_endurance_s
         self._hover_n = model.mass_kg * GRAVITY_M_S2
 
+    def set_wind(self, wind: Wind) -> None:
+        """Change the wind; with no gusts the gust state is zeroed at once (air = mean wind)."""
+        self.wind = wind
+        if wind.gust_m_s == 0.0:
+            g = self.body.gust
+            g[0] = g[1] = g[2] = 0.0
+
     def _touch_ground(self, vd: float) -> None:
         """On (or into) the floor: stop, level with the same heading; a fast arrival is a crash."""
         b = self.body
@@ -156,6 +163,10 @@ class Physics:
             g[0] += -k * g[0] + s * gauss(0.0, 1.0)
             g[1] += -k * g[1] + s * gauss(0.0, 1.0)
             g[2] += -k * g[2] + 0.5 * s * gauss(0.0, 1.0)
+        elif g[0] != 0.0 or g[1] != 0.0 or g[2] != 0.0:
+            # Gusts switched off: without the update above the last gust vector would stay
+            # frozen in and act as a steady wind nobody set. Calm means exactly the mean wind.
+            g[0] = g[1] = g[2] = 0.0
         vrn = b.vn - wn - g[0]
         vre = b.ve - we - g[1]
         vrd = b.vd - wd - g[2]

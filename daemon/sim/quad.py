@@ -133,7 +133,7 @@ class SimQuad:
                 self.params[k] = float(v)
         self.phys = Physics(self.model, DT_S, self._rng_wind)
         if wind is not None:
-            self.phys.wind = wind
+            self.phys.set_wind(wind)
         self.est_cfg = estimator if estimator is not None else EstimatorConfig()
         self.est = Estimator(self.est_cfg, self._rng_est, DT_S)
         self.rate_ctrl = RateControl(self.params, 1.0 / DT_S)
@@ -357,9 +357,9 @@ class SimQuad:
     ) -> None:
         """Steady wind (m/s NED, where the air goes) plus gusts (std dev, correlation time)."""
         if isinstance(north_m_s, Wind):
-            self.phys.wind = north_m_s
+            self.phys.set_wind(north_m_s)
         else:
-            self.phys.wind = Wind((float(north_m_s), float(east_m_s), float(down_m_s)), float(gust_m_s), float(gust_tau_s))
+            self.phys.set_wind(Wind((float(north_m_s), float(east_m_s), float(down_m_s)), float(gust_m_s), float(gust_tau_s)))
 
     def fail_motor(self, i: int, efficiency: float = 0.0) -> None:
         """Motor ``i`` (0..3, SIH numbering) gives ``efficiency`` of its thrust (0 = dead)."""
