@@ -48,6 +48,22 @@ log = structlog.get_logger("offboardd")
 
 CENTRE = Sticks(0.0, 0.0, 0.0, 0.5)
 STREAM_BEFORE_START_S = 1.0  # PX4 wants the setpoint stream for about a second before OFFBOARD
+JUMP_CHECK_MAX_DT_S = 0.5  # beyond this gap between samples the velocity no longer predicts the position
+
+
+def unexplained_jump_m(prev: tm.Odometry, od: tm.Odometry) -> float:
+    """|dpos - v dt| between two consecutive estimates (vehicle timestamps), 0 when not judgeable.
+
+    The mean of both velocities explains a steady acceleration too. Not judged: a gap longer
+    than JUMP_CHECK_MAX_DT_S (link loss: position_stale covers it), time standing still or going
+    backwards (a reboot), and non-finite samples (estimate_invalid covers those).
+    """
+    dt = od.t_s - prev.t_s
+    if not (math.isfinite(dt) and 0.0 < dt <= JUMP_CHECK_MAX_DT_S):
+        return 0.0
+    v = 0.5 * (np.asarray(prev.vel_ned, dtype=float) + np.asarray(od.vel_ned, dtype=float))
+    miss = np.asarray(od.pos_ned, dtype=float) - np.asarray(prev.pos_ned, dtype=float) - v * dt
+    return float(np.linalg.norm(miss)) if np.all(np.isfinite(miss)) else 0.0
 
 
 def limits_from_config(cfg: Config) -> S.Limits:
@@ -123,6 +139,7 @@ class App:
         self.computed = 0
         self._prev_odom: tm.Odometry | None = None
         self._reset_jump_m = 0.0
+        self._estimate_jump_m = 0.0
         self._tasks: set[asyncio.Task] = set()
         self._stop = asyncio.Event()
         self._server: Any = None
@@ -302,6 +319,7 @@ class App:
     def _vehicle_state(self, snap: tm.Snapshot) -> VehicleState | None:
         od = snap.odom
         self._reset_jump_m = 0.0
+        self._estimate_jump_m = 0.0
         if od is None or snap.q_ned_frd is None:
             return None
         pos = np.array(od.pos_ned, dtype=float)
@@ -315,6 +333,14 @@ class App:
             jump = np.asarray(od.pos_ned) - pred
             self._reset_jump_m = float(np.linalg.norm(np.nan_to_num(jump)))
             log.info("estimator_reset", counter=od.reset_counter, jump_m=round(self._reset_jump_m, 3))
+        elif prev is not None and od is not prev:
+            # No reset counted, yet the estimate moved by more than its own velocity explains: an
+            # estimator (or a link) that jumps without saying so must not be flown as a real move.
+            self._estimate_jump_m = unexplained_jump_m(prev, od)
+            bound = self.sv.limits.reset_jump_max_m
+            if bound is not None and self._estimate_jump_m > max(bound, S.ESTIMATE_JUMP_FLOOR_M):
+                log.warning("estimate_jump", jump_m=round(self._estimate_jump_m, 3), dt_s=round(od.t_s - prev.t_s, 4),
+                            counter=od.reset_counter, bound_m=bound)
         self._prev_odom = od
         q = np.asarray(snap.q_ned_frd, dtype=float)
         return VehicleState(t_s=od.t_s, pos_ned=pos, vel_ned=np.array(od.vel_ned, dtype=float), q_ned_frd=q,
@@ -406,6 +432,7 @@ class App:
             att_valid=snap.q_ned_frd is not None,
             link_age_s=snap.link_age_s,
             reset_jump_m=self._reset_jump_m,
+            estimate_jump_m=self._estimate_jump_m,
             tilt_deg=tm.tilt_deg_of(snap.q_ned_frd) if snap.q_ned_frd is not None else 0.0,
             tracking_error_m=tracking,
             output_finite=finite,

@@ -50,6 +50,12 @@ PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RA
 STICK_MODES = frozenset({Mode.MANUAL, Mode.ALTCTL, Mode.POSCTL})
 
 
+# An uncounted estimate jump is judged against max(reset_jump_max_m, this): below it, the
+# difference between |dpos - v dt| and zero is estimator noise (position noise, velocity error
+# over the sample interval), not a jump, even with a small configured reset bound.
+ESTIMATE_JUMP_FLOOR_M = 1.0
+
+
 def _enabled(bound: float | None) -> bool:
     return bound is not None and math.isfinite(bound)
 
@@ -91,6 +97,7 @@ class Observation:
     att_valid: bool = True  # the attitude sample is a rotation (finite unit quaternion)
     link_age_s: float = math.inf  # since the last heartbeat
     reset_jump_m: float = 0.0  # size of an estimator reset seen this tick
+    estimate_jump_m: float = 0.0  # position change the velocity does not explain, without a reset counter change
     tilt_deg: float = 0.0
     tracking_error_m: float = math.nan  # |pos - pos_sp| when a position is tracked
     output_finite: bool = True  # the controller's last output
@@ -323,6 +330,8 @@ def check_failsafes(sv: Supervisor, obs: Observation, now_s: float) -> tuple[Fai
         return fs("attitude_invalid", math.nan, 0.0), tracking_since
     if _enabled(lim.reset_jump_max_m) and obs.reset_jump_m > lim.reset_jump_max_m:  # type: ignore[operator]
         return fs("reset_jump", obs.reset_jump_m, lim.reset_jump_max_m), tracking_since  # type: ignore[arg-type]
+    if _enabled(lim.reset_jump_max_m) and obs.estimate_jump_m > max(lim.reset_jump_max_m, ESTIMATE_JUMP_FLOOR_M):  # type: ignore[type-var]
+        return fs("estimate_jump", obs.estimate_jump_m, max(lim.reset_jump_max_m, ESTIMATE_JUMP_FLOOR_M)), tracking_since  # type: ignore[type-var]
     if not obs.output_finite:
         return fs("controller_output_nonfinite", math.nan, 0.0), tracking_since
     if obs.setpoint_overdue_s > 0.0:
