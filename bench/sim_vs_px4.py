@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo: tests.px4_data
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "sim_physics"))
 
 import simphys_flight as F  # noqa: E402

@@ -22,8 +22,9 @@ from daemon.sim.models import get_model
 from daemon.sim.testing import start_sim
 from tests.sim_link.helpers import Collector, connect, direct_fields, dist
 
-# shared/ beside the repository (CI lays a copy beside its clone); PX4_SIH_DATA overrides.
-DATA = os.environ.get("PX4_SIH_DATA", str(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "px4-sitl-sih"))
+from tests.px4_data import DATA_DIR  # noqa: E402  (shared/ beside the repository)
+
+DATA = str(DATA_DIR)
 
 
 def px4_loss_delay_s(phase: str, nav: str) -> float:

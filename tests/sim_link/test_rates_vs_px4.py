@@ -22,8 +22,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from daemon.sim.testing import start_sim
 
-# shared/ beside the repository (CI lays a copy beside its clone); PX4_SIH_DATA overrides.
-DATA = os.environ.get("PX4_SIH_DATA", str(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "px4-sitl-sih"))
+from tests.px4_data import DATA_DIR  # noqa: E402  (shared/ beside the repository)
+
+DATA = str(DATA_DIR)
 COMPARED = ["ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "HIGHRES_IMU", "ODOMETRY",
             "LOCAL_POSITION_NED", "ALTITUDE", "VFR_HUD", "ATTITUDE_TARGET", "GPS_RAW_INT", "SYS_STATUS", "EXTENDED_SYS_STATE",
             "HEARTBEAT", "SYSTEM_TIME", "BATTERY_STATUS", "HOME_POSITION"]

@@ -6,14 +6,10 @@ from __future__ import annotations
 import csv
 import functools
 import math
-import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Sequence
 
-# The reference traces live in the read-only shared/ folder beside the repository
-# (CI lays a copy of it beside its clone); PX4_SIH_DATA overrides.
-DATA_DIR = Path(os.environ.get("PX4_SIH_DATA", str(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "px4-sitl-sih")))
+from tests.px4_data import DATA_DIR  # noqa: E402  (shared/ beside the repository)
 
 
 @functools.lru_cache(maxsize=None)
