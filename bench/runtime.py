@@ -136,12 +136,13 @@ def analyse(rec: dict[str, Any], taps: dict[str, Any], w0: float, w1: float) -> 
     return f
 
 
-def run_rate(rate: float, seconds: float, idle_s: float, log: Any) -> dict[str, float]:
+def run_rate(rate: float, seconds: float, idle_s: float, log: Any, phase_lock: bool = True) -> dict[str, float]:
     out: dict[str, float] = {"load_before": float(B.loadavg().split()[0])}
     with start_simtap(params=SIM_PARAMS) as sim:
         recpath = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"offboardd-bench-rec-{os.getpid()}-{int(rate)}.json")
         tappath = recpath.replace("-rec-", "-taps-")
-        with B.daemon_proc(sim, B.daemon_config(rate), record=recpath) as d:
+        cfg = B.daemon_config(rate).replace("  profile:", f"  phase_lock: {str(phase_lock).lower()}\n  profile:")
+        with B.daemon_proc(sim, cfg, record=recpath) as d:
             d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 60.0)
             time.sleep(2.0)  # rates requested, parameter read done
             pid = d.proc.pid
@@ -239,11 +240,11 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
             ("cpu_pct", "CPU % of one core"), ("peak_rss_mb", "peak RSS (MB)"), ("idle_cpu_pct", "idle-connected CPU %"),
             ("idle_rss_mb", "idle RSS (MB)"), ("sim_cpu_pct", "sim's CPU % (same host)"), ("sim_slips", "sim real-time slips (4 ms steps)"), ("load_before", "load avg (1 min) before"),
             ("load_after", "load avg after")]
-    rates = sorted(per_rate)
+    rates = sorted(per_rate, key=lambda r: (abs(r), r < 0))  # a negative key: that rate with the phase lock off
     started = getattr(args, "started", None) or B.now_utc()
     lines = ["## Runtime (bench/runtime.py)", "", f"Command: `{cmd}`", "",
              B.machine_md().replace(f"- date: {B.now_utc()}", f"- date: {started} (measurement start)"), "",
-             "| figure | " + " | ".join(f"{int(r)} Hz" for r in rates) + " |", "|---|" + "---|" * len(rates)]
+             "| figure | " + " | ".join(f"{int(abs(r))} Hz" + (" lock off" if r < 0 else "") for r in rates) + " |", "|---|" + "---|" * len(rates)]
     for key, label in cols:
         lines.append(f"| {label} | " + " | ".join(B.fmt(per_rate[r].get(key, math.nan), 2) for r in rates) + " |")
     if soaked:
@@ -316,7 +317,9 @@ def parse_output(text: str) -> tuple[dict[float, dict[str, float]], dict[str, fl
                 figs[k] = float(v)
             except ValueError:
                 pass
-        if name.startswith("runtime_") and name.endswith("hz"):
+        if name.startswith("runtime_unlocked_") and name.endswith("hz"):
+            per[-float(name[len("runtime_unlocked_"):-2])] = figs
+        elif name.startswith("runtime_") and name.endswith("hz"):
             per[float(name[len("runtime_"):-2])] = figs
         elif name == "runtime_soak":
             soaked = figs
@@ -329,6 +332,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="measured window per rate, s")
     ap.add_argument("--idle-seconds", type=float, default=20.0, help="idle-connected window per rate, s")
     ap.add_argument("--soak-minutes", type=float, default=0.0, help="RSS soak at 100 Hz, minutes (0 = none)")
+    ap.add_argument("--unlocked", action="store_true",
+                    help="also run each rate with control.phase_lock off (deadlines on a fixed grid), side by side")
     ap.add_argument("--write-docs", action="store_true", help="replace the runtime section of docs/BENCHMARKS.md")
     ap.add_argument("--from-output", metavar="FILE", help="measure nothing: rewrite the docs section from this script's saved output")
     args = ap.parse_args()
@@ -348,6 +353,10 @@ def main() -> int:
         res = run_rate(r, args.seconds, args.idle_seconds, None)
         per_rate[r] = res
         print(B.kv_line(f"runtime_{int(r)}hz", res), flush=True)
+        if args.unlocked:
+            res_u = run_rate(r, args.seconds, args.idle_seconds, None, phase_lock=False)
+            per_rate[-r] = res_u
+            print(B.kv_line(f"runtime_unlocked_{int(r)}hz", res_u), flush=True)
     soaked = soak(args.soak_minutes) if args.soak_minutes > 0 else None
     if soaked:
         print(B.kv_line("runtime_soak", soaked), flush=True)
@@ -358,7 +367,7 @@ def main() -> int:
     for r, res in per_rate.items():
         for k in ("rate_hz", "jitter_p50_ms", "jitter_p99_ms", "jitter_max_ms", "overruns", "drift_ms", "state_age_p50_ms",
                   "state_age_p99_ms", "e2e_p50_ms", "e2e_p99_ms", "cpu_pct", "peak_rss_mb", "idle_cpu_pct", "idle_rss_mb"):
-            final[f"r{int(r)}_{k}"] = res.get(k, math.nan)
+            final[f"r{int(r)}_{k}" if r > 0 else f"unlocked{int(-r)}_{k}"] = res.get(k, math.nan)
     if soaked:
         final["soak_slope_kb_per_min"] = soaked["soak_slope_kb_per_min"]
         final["soak_growth_after_1min_mb"] = soaked["soak_growth_after_1min_mb"]

@@ -22,7 +22,9 @@ connection:
   command_timeout_s: 3.0         # timeout of one vehicle command (hold, land, mode, param)
 
 control:
-  rate_hz: 50.0                  # control loop rate, 10..250 Hz
+  rate_hz: 50.0                  # control loop rate, 10..250 Hz (position and attitude are requested at it)
+  phase_lock: true               # move the deadlines to just after the position samples arrive (the
+                                 # rate stays rate_hz; off: deadlines on a fixed grid from start-up)
   # Gain profile flown: a built-in (px4_default, sim, sim_x500, sitl_sih_quadx, sitl_x500) or one defined
   # under `profiles:` below. `offboardd run --profile NAME` and `offboardd ctl profile NAME`
   # override it.
@@ -43,6 +45,9 @@ failsafe:
   tilt_max_deg: 60.0             # measured tilt beyond this (must be above the profile's MPC_TILTMAX_AIR)
   battery_land_pct: 15.0         # battery below this -> Land (0 = off)
   link_lost_s: 3.0               # no heartbeat from the autopilot this long
+  link_latency_max_s: 0.15       # link round trip above this on 3 TIMESYNC answers in a row (0 = off):
+                                 # the law flown on samples 0.2 s old wanders by metres; a delay shorter
+                                 # than position_stale_s is invisible to the sample-age checks
   rc_lost_s: 0.5                 # RC lost this long while flying a stick mode
   geofence:                      # a box in the local frame; leaving it -> failsafe
     enabled: true

@@ -88,6 +88,7 @@ class ConnectionConfig:
 @dataclass(frozen=True)
 class ControlConfig:
     rate_hz: float = _f(50.0, "control loop rate", 10.0, 250.0)
+    phase_lock: bool = _f(True, "move the loop's deadlines to just after the position samples' arrivals")
     profile: str = _f("sim", "gain profile flown (a built-in or one under profiles:)")
     hover_warn_diff: float = _f(0.1, "warn when the profile's MPC_THR_HOVER differs from the vehicle's by more", 0.0, 1.0)
 
@@ -112,6 +113,7 @@ class FailsafeConfig:
     tilt_max_deg: float = _f(60.0, "measured tilt beyond this -> failsafe", 5.0, 90.0)
     battery_land_pct: float = _f(15.0, "battery below this -> land (0 = off)", 0.0, 100.0)
     link_lost_s: float = _f(3.0, "no heartbeat from the autopilot this long -> failsafe", 0.5, 60.0)
+    link_latency_max_s: float = _f(0.15, "link round trip (TIMESYNC) above this on 3 answers in a row -> failsafe (0 = off)", 0.0, 5.0)
     rc_lost_s: float = _f(0.5, "RC lost this long while flying a stick mode -> failsafe", 0.05, 30.0)
     geofence: GeofenceConfig = field(default_factory=GeofenceConfig, metadata={"doc": "geofence box"})
 

@@ -41,6 +41,7 @@ from daemon.control.types import (
 )
 from daemon.service import supervisor as S
 from daemon.service.control_task import LoopClock, Watchdog, control_dt
+from daemon.service.timer import DeadlineTimer
 from daemon.vehicle import telemetry as tm
 from daemon.vehicle.link import CommandError, LinkConfig, Vehicle, check_vehicle_params
 
@@ -79,6 +80,7 @@ def limits_from_config(cfg: Config) -> S.Limits:
         tilt_max_deg=f.tilt_max_deg,
         battery_land_pct=f.battery_land_pct if f.battery_land_pct > 0 else None,
         link_lost_s=f.link_lost_s,
+        link_latency_max_s=f.link_latency_max_s if f.link_latency_max_s > 0 else None,
         rc_lost_s=f.rc_lost_s,
         geofence_north_m=tuple(g.north_m) if g.enabled else None,  # type: ignore[arg-type]
         geofence_east_m=tuple(g.east_m) if g.enabled else None,  # type: ignore[arg-type]
@@ -131,7 +133,7 @@ class App:
         self.last_out: ControlOutput | None = None
         self.last_state: VehicleState | None = None
         self.last_snap: tm.Snapshot | None = None
-        self.clock = LoopClock(cfg.control.rate_hz, time.monotonic())
+        self.clock = self._new_clock()
         self.watchdog = Watchdog(cfg.failsafe.loop_stall_s, self._on_stall_thread, lambda: self._commanding_flag)
         self._commanding_flag = False
         self._t_ctrl: float | None = None  # estimate time the law last ran on
@@ -248,19 +250,28 @@ class App:
 
     # ------------------------------------------------------------------ control loop
     async def _control_loop(self) -> None:
-        self.clock = LoopClock(self.cfg.control.rate_hz, time.monotonic())
-        while True:
-            delay = self.clock.deadline - time.monotonic()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            now = time.monotonic()
-            self.clock.woke(now)
-            try:
-                self._tick(now)
-            except Exception as e:  # a bug must not leave the vehicle flying a stale setpoint
-                log.exception("tick_failed", error=repr(e))
-                self._apply(S.step(self.sv, S.ControllerFault("tick_exception", repr(e)), now), now)
-            self.clock.compute_s.append(time.monotonic() - now)
+        self.clock = self._new_clock()
+        timer = DeadlineTimer()
+        log.info("loop_timer", precise=timer.precise, phase_lock=self.clock.lock, rate_hz=self.cfg.control.rate_hz)
+        try:
+            while True:
+                await timer.sleep_until(self.clock.deadline)
+                self._tick_once()
+        finally:
+            timer.close()
+
+    def _new_clock(self) -> LoopClock:
+        return LoopClock(self.cfg.control.rate_hz, time.monotonic(), lock=self.cfg.control.phase_lock, arrivals=self.vehicle.odom_arrivals)
+
+    def _tick_once(self) -> None:
+        now = time.monotonic()
+        self.clock.woke(now)
+        try:
+            self._tick(now)
+        except Exception as e:  # a bug must not leave the vehicle flying a stale setpoint
+            log.exception("tick_failed", error=repr(e))
+            self._apply(S.step(self.sv, S.ControllerFault("tick_exception", repr(e)), now), now)
+        self.clock.compute_s.append(time.monotonic() - now)
 
     def _tick(self, now: float) -> None:
         gap = now - self._last_tick_mono
@@ -431,6 +442,7 @@ class App:
             att_age_s=snap.att_age_s,
             att_valid=snap.q_ned_frd is not None,
             link_age_s=snap.link_age_s,
+            link_rtt_s=snap.link_rtt_s,
             reset_jump_m=self._reset_jump_m,
             estimate_jump_m=self._estimate_jump_m,
             tilt_deg=tm.tilt_deg_of(snap.q_ned_frd) if snap.q_ned_frd is not None else 0.0,
@@ -605,6 +617,8 @@ class App:
             log.warning("reload_needs_restart", sections=changed)
         if new.control.rate_hz != self.cfg.control.rate_hz:
             self.clock.set_rate(new.control.rate_hz, time.monotonic())
+            self.vehicle.set_rate(new.control.rate_hz)
+        self.clock.lock = new.control.phase_lock
         self.profile = profile
         self.controller.set_params(params)
         if self.recorder is not None:
@@ -636,6 +650,7 @@ class App:
             "velocity_ned": list(snap.odom.vel_ned) if snap and snap.odom else None,
             "yaw_deg": math.degrees(st.yaw_rad) if st else None,
             "position_age_s": snap.odom_age_s if snap else None,
+            "link_rtt_ms": self.vehicle.last_rtt_s() * 1e3 if self.vehicle.rtts else None,
             "battery_pct": snap.battery_pct if snap else None,
             "setpoint": {
                 "kind": src.kind if src else None,

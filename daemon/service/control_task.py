@@ -3,6 +3,8 @@
 - ``LoopClock``: absolute deadlines ``t0 + k * period`` (no drift); when a tick starts more than
   one period late, the missed deadlines are counted as overruns and skipped, never caught up
   in a burst. Keeps the period jitter and the state age of recent ticks for ``status``.
+- ``phase_shift``: where to move the deadlines so a tick comes just after the position
+  sample instead of up to a period after it (the phase lock, below).
 - ``control_dt``: dt from the estimate's own timestamps, clamped like PX4 (2-40 ms).
 - ``Watchdog``: a thread, not an asyncio task, because it must act while the event loop is
   blocked: MAVSDK keeps re-sending the last setpoint at 20 Hz by itself, so a stalled loop
@@ -43,13 +45,61 @@ def p99(values: "collections.deque[float] | list[float]") -> float:
     return s[min(len(s) - 1, int(math.ceil(0.99 * len(s))) - 1)]
 
 
-class LoopClock:
-    """Deadlines for a fixed-rate loop; pure apart from the ``now`` values it is given."""
+LOCK_MARGIN_S = 0.0003  # after the latest arrival: the sample is stored, the tick can use it
+LOCK_SLEW_S = 0.0001  # per tick: the period changes by at most 1 % while the phase moves
+LOCK_MIN_GAP = 0.4  # arrivals must leave this fraction of the period empty to lock at all
+LOCK_DEADBAND_S = 0.0002
 
-    def __init__(self, rate_hz: float, t0: float, window: int = 1000) -> None:
+
+def phase_shift(arrivals: "list[float]", t0: float, period_s: float, margin_s: float = LOCK_MARGIN_S,
+                tail: float = 0.005) -> float | None:
+    """How far to move the deadlines ``t0 + k * period`` so that they fall ``margin_s`` after
+    the latest sample arrival of the cycle, or None when the arrivals do not lock to the period.
+
+    The samples come from the vehicle's own clock (PX4 sends ODOMETRY from its mavlink thread,
+    on a 4 ms estimator grid), so their phase against our period is steady but arbitrary, and a
+    clocked loop makes each sample wait up to a whole period (state age p99 12.6 ms at 100 Hz).
+    The arrival phases form a cluster (PX4's 8/12 ms pattern at 100 Hz gives two points 2 ms
+    apart); the cluster's end is the point before the largest empty arc of the circle. The last
+    ``tail`` of the arrivals (transport outliers) is ignored. When the vehicle's rate is not
+    the loop's (ODOMETRY at 30 Hz, loop at 100 Hz) the phases fill the circle and nothing moves.
+    """
+    if len(arrivals) < 20 or period_s <= 0:
+        return None
+    ph = sorted((a - t0) % period_s for a in arrivals)
+    n = len(ph)
+    gaps = [ph[i + 1] - ph[i] for i in range(n - 1)] + [ph[0] + period_s - ph[-1]]
+    g = max(range(n), key=gaps.__getitem__)
+    if gaps[g] < LOCK_MIN_GAP * period_s:
+        return None
+    # the cluster in arrival order: starts after the gap, ends at index g
+    cluster = [(ph[(g + 1 + i) % n] - ph[(g + 1) % n]) % period_s for i in range(n)]
+    end = cluster[min(n - 1, int(math.ceil((1.0 - tail) * n)) - 1)]
+    target = (ph[(g + 1) % n] + end + margin_s) % period_s
+    return target - period_s if target > period_s / 2 else target
+
+
+class LoopClock:
+    """Deadlines for a fixed-rate loop; pure apart from the ``now`` values it is given.
+
+    With ``lock`` the phase of the deadlines follows the position samples' arrivals (fed with
+    ``arrived``): every ``lock_every`` ticks ``phase_shift`` is recomputed over the recent
+    arrivals, and the deadlines move towards it by at most ``LOCK_SLEW_S`` per tick, so the
+    period itself never changes by more than 1 %. The rate is the configured one either way.
+    """
+
+    def __init__(self, rate_hz: float, t0: float, window: int = 1000, lock: bool = False, lock_every: int = 50,
+                 arrivals: "collections.deque[float] | None" = None) -> None:
         self.period_s = 1.0 / rate_hz
         self.t0 = t0
         self.k = 0
+        self.lock = lock
+        self.lock_every = lock_every
+        # the vehicle's position-sample arrival times (host monotonic), appended by its thread
+        self.arrivals: collections.deque[float] = arrivals if arrivals is not None else collections.deque(maxlen=400)
+        self.phase_todo_s = 0.0
+        self.phase_moved_s = 0.0  # total, for status
+        self.locked = False
         self.ticks = 0
         self.overruns = 0
         self.jitter_s: collections.deque[float] = collections.deque(maxlen=window)
@@ -63,6 +113,11 @@ class LoopClock:
     def set_rate(self, rate_hz: float, now: float) -> None:
         self.period_s = 1.0 / rate_hz
         self.t0, self.k = now, 0
+        self.phase_todo_s = 0.0
+
+    def arrived(self, t: float) -> None:
+        """A position sample arrived at ``t`` (any thread: deque appends are atomic)."""
+        self.arrivals.append(t)
 
     def woke(self, now: float) -> None:
         """Record a wake-up at ``now`` for the current deadline, then advance to the next one."""
@@ -74,6 +129,21 @@ class LoopClock:
             missed = int(late // self.period_s)
             self.overruns += missed
             self.k += missed  # skip, do not burst to catch up
+        if self.lock:
+            self._follow_phase()
+
+    def _follow_phase(self) -> None:
+        if self.ticks % self.lock_every == 0:
+            # only arrivals of the last ~2 s: the vehicle's phase may drift or jump (reboot)
+            recent = list(self.arrivals)[-int(2.0 / self.period_s) - 1:]
+            shift = phase_shift(recent, self.t0, self.period_s)
+            self.locked = shift is not None
+            self.phase_todo_s = shift if shift is not None and abs(shift) > LOCK_DEADBAND_S else 0.0
+        if self.phase_todo_s:
+            step = max(-LOCK_SLEW_S, min(LOCK_SLEW_S, self.phase_todo_s))
+            self.t0 += step
+            self.phase_todo_s -= step
+            self.phase_moved_s += step
 
     def figures(self) -> dict[str, float]:
         return {
@@ -84,6 +154,7 @@ class LoopClock:
             "state_age_p99_ms": p99(self.state_age_s) * 1e3,
             "state_age_last_ms": (self.state_age_s[-1] * 1e3) if self.state_age_s else math.nan,
             "compute_p99_ms": p99(self.compute_s) * 1e3,
+            "phase_locked": self.locked,
         }
 
 

@@ -73,6 +73,7 @@ class Limits:
     tilt_max_deg: float | None = 60.0
     battery_land_pct: float | None = 15.0
     link_lost_s: float | None = 1.5
+    link_latency_max_s: float | None = 0.15  # round trip measured with TIMESYNC
     rc_lost_s: float | None = 0.5
     geofence_north_m: tuple[float, float] | None = None
     geofence_east_m: tuple[float, float] | None = None
@@ -96,6 +97,7 @@ class Observation:
     att_age_s: float = math.inf
     att_valid: bool = True  # the attitude sample is a rotation (finite unit quaternion)
     link_age_s: float = math.inf  # since the last heartbeat
+    link_rtt_s: float = math.nan  # round trip, least of the last 3 TIMESYNC answers (NaN: not measured)
     reset_jump_m: float = 0.0  # size of an estimator reset seen this tick
     estimate_jump_m: float = 0.0  # position change the velocity does not explain, without a reset counter change
     tilt_deg: float = 0.0
@@ -286,6 +288,8 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
         return f"will not arm in flight mode {obs.flight_mode}"
     if not obs.pos_valid:
         return "position estimate invalid"
+    if _enabled(limits.link_latency_max_s) and math.isfinite(obs.link_rtt_s) and obs.link_rtt_s > limits.link_latency_max_s:  # type: ignore[operator]
+        return f"link round trip {obs.link_rtt_s * 1e3:.0f} ms above failsafe.link_latency_max_s {limits.link_latency_max_s * 1e3:.0f} ms"  # type: ignore[operator]
     if _enabled(limits.position_stale_s) and obs.pos_age_s > limits.position_stale_s:  # type: ignore[operator]
         return f"position sample stale ({obs.pos_age_s:.2f} s old)"
     if not obs.healthy:
@@ -322,6 +326,8 @@ def check_failsafes(sv: Supervisor, obs: Observation, now_s: float) -> tuple[Fai
         return fs("link_lost", obs.link_age_s, lim.link_lost_s), tracking_since  # type: ignore[arg-type]
     if not obs.pos_valid:
         return fs("estimate_invalid", 0.0, 1.0, "land"), tracking_since
+    if _enabled(lim.link_latency_max_s) and math.isfinite(obs.link_rtt_s) and obs.link_rtt_s > lim.link_latency_max_s:  # type: ignore[operator]
+        return fs("link_latency", obs.link_rtt_s, lim.link_latency_max_s), tracking_since  # type: ignore[arg-type]
     if _enabled(lim.position_stale_s) and obs.pos_age_s > lim.position_stale_s:  # type: ignore[operator]
         return fs("position_stale", obs.pos_age_s, lim.position_stale_s), tracking_since  # type: ignore[arg-type]
     if _enabled(lim.attitude_stale_s) and obs.att_age_s > lim.attitude_stale_s:  # type: ignore[operator]

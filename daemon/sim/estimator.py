@@ -25,7 +25,9 @@ _DEG = math.pi / 180.0
 class EstimatorConfig:
     """Errors, rate and delay of the estimate (SI units; sigmas are stationary std devs)."""
 
-    rate_hz: float = 83.3  # EKF2 with EKF2_PREDICT_US 10 ms on a 250 Hz IMU: every 3rd sample
+    # EKF2 with EKF2_PREDICT_US 10 ms on a 250 Hz IMU runs every 2nd sample: the ODOMETRY
+    # time_usec of the recorded SITL traces step in multiples of 8 ms (24/32/40 ms at 30 Hz).
+    rate_hz: float = 125.0
     delay_s: float = 0.0
     valid_after_s: float = 1.7
     instant: bool = False

@@ -1,7 +1,7 @@
 """``SimQuad``: the simulated PX4 quadrotor as a pure object (no I/O, no asyncio, no MAVLink).
 
 One ``step()`` advances 4 ms (250 Hz, as PX4's SIH lockstep). Each step, in PX4's order:
-the estimator samples the truth (every 3rd step, like EKF2 on a 250 Hz IMU); the active
+the estimator samples the truth (every 2nd step, like EKF2 on a 250 Hz IMU); the active
 flight task and the position controller run on that new ESTIMATE (as PX4 does, not on truth);
 the attitude and rate controllers and the mixer run every step on the attitude estimate and
 the noisy gyro; then the physics moves the body. The commander (daemon/sim/commander.py,

@@ -24,6 +24,8 @@ Design, from the measured facts in ../shared/notes/mavsdk-4.1.md:
 from __future__ import annotations
 
 import asyncio
+import collections
+import dataclasses
 import json
 import queue
 import math
@@ -102,6 +104,12 @@ class LinkConfig:
     command_timeout_s: float = 3.0
 
 
+PING_HZ = 10.0
+PING_FORGET_S = 5.0
+RTT_WINDOW = 3  # answers in a row above the bound before the failsafe: one host hiccup is not a slow link
+RTT_MAX_AGE_S = 3.0
+
+
 class Vehicle:
     """The vehicle as the service sees it. Construct, then ``await start()``, then ``await close()``."""
 
@@ -130,6 +138,7 @@ class Vehicle:
         self.on_connection_change: Callable[[bool], None] | None = None
         # newest samples
         self.odom: tm.Latest[tm.Odometry] = tm.Latest()
+        self.odom_arrivals: collections.deque[float] = collections.deque(maxlen=1000)  # for the loop's phase lock
         self.lpn: tm.Latest[tm.Odometry] = tm.Latest()
         self.position_repeats = 0  # position messages dropped for repeating their vehicle timestamp
         self._repeating: dict[str, int] = {}  # message name -> repeats in the current run
@@ -139,6 +148,10 @@ class Vehicle:
         self.battery: tm.Latest[float] = tm.Latest()
         self.landed: tm.Latest[str] = tm.Latest()
         self.rc: tm.Latest[dict[str, Any]] = tm.Latest()
+        # TIMESYNC round trips: our request's ts1 (monotonic ns) -> when it was sent
+        self._pings: dict[int, float] = {}
+        self.rtts: collections.deque[tuple[float, float]] = collections.deque(maxlen=RTT_WINDOW)  # (answered at, rtt)
+        self._ping_task: asyncio.Task | None = None
         self._rc_lost_since = math.inf
         # ODOMETRY.quality is only trusted as a validity flag once the vehicle has sent a
         # non-zero one (0 also means "unknown", which some PX4 versions always send).
@@ -153,14 +166,16 @@ class Vehicle:
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._sdk = Mavsdk(cfg)
         self._task = asyncio.create_task(self._find_autopilot(), name="vehicle-connect")
+        self._ping_task = asyncio.create_task(self._ping_loop(), name="vehicle-timesync")
 
     async def close(self) -> None:
-        if self._task:
-            self._task.cancel()
-            try:
-                await self._task
-            except (asyncio.CancelledError, Exception):
-                pass
+        for task in (self._task, self._ping_task):
+            if task:
+                task.cancel()
+                try:
+                    await task
+                except (asyncio.CancelledError, Exception):
+                    pass
         sdk, self._sdk = self._sdk, None
         self._off = self._act = self._tel = self._par = self._md = None
         self._param_pool.stop()
@@ -217,6 +232,7 @@ class Vehicle:
         self._md.subscribe_message("ODOMETRY", self._on_odometry)
         self._md.subscribe_message("LOCAL_POSITION_NED", self._on_lpn)
         self._md.subscribe_message("RC_CHANNELS", self._on_rc)
+        self._md.subscribe_message("TIMESYNC", self._on_timesync)
         self._tel.subscribe_attitude_quaternion(self._on_att)
         self._tel.subscribe_health(lambda h, _ud: self.health.put(h))
         self._tel.subscribe_battery(lambda b, _ud: self.battery.put(float(b.remaining_percent)))
@@ -260,7 +276,11 @@ class Vehicle:
         od = tm.decode_odometry(json.loads(msg.fields_json))
         if od.quality > 0:
             self._quality_used = True
-        self._note_repeat("ODOMETRY", od, tm.put_estimate(self.odom, od))
+        t = time.monotonic()
+        stored = tm.put_estimate(self.odom, od, t)
+        if stored:
+            self.odom_arrivals.append(t)
+        self._note_repeat("ODOMETRY", od, stored)
 
     def _on_lpn(self, msg: MavlinkMessage, _ud: Any) -> None:
         od = tm.decode_local_position_ned(json.loads(msg.fields_json))
@@ -283,10 +303,57 @@ class Vehicle:
     def _on_rc(self, msg: MavlinkMessage, _ud: Any) -> None:
         self.rc.put(json.loads(msg.fields_json))
 
+    def _on_timesync(self, msg: MavlinkMessage, _ud: Any) -> None:
+        f = json.loads(msg.fields_json)
+        if int(f.get("tc1", 0) or 0) == 0:
+            return  # a request (PX4 asks too); only answers to ours are measured
+        sent = self._pings.pop(int(f.get("ts1", -1)), None)
+        if sent is not None:
+            now = time.monotonic()
+            self.rtts.append((now, now - sent))
+
     def _on_att(self, q: Any, _ud: Any) -> None:
         self.att.put((np.array([q.w, q.x, q.y, q.z]), q.timestamp_us * 1e-6))
 
+    # ---- link round trip ----
+    async def _ping_loop(self) -> None:
+        """TIMESYNC requests at PING_HZ: PX4 answers each at once with our ts1, so the round trip
+        is measured on the link the setpoints use. A delay below position_stale_s cannot be seen
+        in the samples' arrival ages (they keep arriving, only late)."""
+        while True:
+            await asyncio.sleep(1.0 / PING_HZ)
+            md = self._md
+            if md is None or not self.connected:
+                continue
+            now = time.monotonic()
+            for k in [k for k, t in self._pings.items() if now - t > PING_FORGET_S]:
+                del self._pings[k]  # lost, or answered later than anything we would act on
+            ts1 = time.monotonic_ns()  # the clock MAVSDK's own timesync uses (steady_clock)
+            try:
+                md.send_message(MavlinkMessage("TIMESYNC", 0, 0, 1, 1, json.dumps({"tc1": 0, "ts1": ts1})))
+                self._pings[ts1] = now
+            except Exception as e:  # noqa: BLE001 - a failed ping only means no measurement
+                log.debug("timesync_send_failed", error=repr(e))
+
+    def last_rtt_s(self) -> float:
+        r = self.rtts
+        return r[-1][1] if r else math.nan
+
+    def link_rtt(self, now: float) -> float:
+        """The least of the last RTT_WINDOW round trips, all answered within RTT_MAX_AGE_S; NaN
+        otherwise (no measurement is no evidence: packet loss leaves gaps)."""
+        r = list(self.rtts)
+        if len(r) < RTT_WINDOW or now - r[0][0] > RTT_MAX_AGE_S:
+            return math.nan
+        return min(x for _, x in r)
+
     # ---- rates ----
+    def set_rate(self, rate_hz: float) -> None:
+        """A new control rate (config reload): ask the vehicle for the samples at it."""
+        self.cfg = dataclasses.replace(self.cfg, rate_hz=rate_hz)
+        if self.connected and self._tel is not None:
+            asyncio.ensure_future(self._request_rates())
+
     async def _request_rates(self) -> None:
         """Ask for position and attitude at the control rate (again after every reconnect)."""
         assert self._tel
@@ -339,6 +406,7 @@ class Vehicle:
             rc_lost_for_s=0.0 if rc_ok or self._rc_lost_since == math.inf else now - self._rc_lost_since,
             rc_fields=rc if rc_ok else None,
             link_age_s=now - t_hb,
+            link_rtt_s=self.link_rtt(now),
         )
 
     # ---- setpoints ----

@@ -251,4 +251,5 @@ class Snapshot:
     rc_lost_for_s: float
     rc_fields: dict[str, Any] | None
     link_age_s: float
+    link_rtt_s: float = math.nan  # least of the last TIMESYNC round trips (NaN: not measured lately)
     extra: dict[str, Any] = field(default_factory=dict)

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import asyncio
+import collections
+import math
+import sys
 import threading
 import time
 
 import pytest
 
-from daemon.service.control_task import DT_MAX_S, DT_MIN_S, LoopClock, Watchdog, control_dt, p99
+from daemon.service.control_task import DT_MAX_S, DT_MIN_S, LoopClock, Watchdog, control_dt, p99, phase_shift
+from daemon.service.timer import DeadlineTimer
 
 
 def test_deadlines_do_not_drift():
@@ -72,3 +77,97 @@ def test_watchdog_trips_once_per_stall_only_when_armed():
         assert len(tripped) == 1 and wd.take() is None
     finally:
         wd.stop()
+
+
+# ---- phase lock -------------------------------------------------------------------------------
+
+def test_phase_shift_puts_the_deadline_just_after_the_latest_arrival_of_the_cycle():
+    # PX4's ODOMETRY at 100 Hz from its 4 ms scheduler comes 12/8 ms apart: two phases 2 ms apart
+    arr = [k * 0.01 + 0.0063 + (0.002 if k % 2 else 0.0) for k in range(200)]
+    shift = phase_shift(arr, 0.0, 0.01, margin_s=0.0003)
+    # the later phase is 8.3 ms -> deadlines at 8.6 ms, i.e. -1.4 ms (the shorter way round)
+    assert shift == pytest.approx(-0.0014, abs=1e-6)
+    # the same cluster across the wrap of the period (9.3 and 1.3 ms): after the 1.3 ms one
+    arr = [k * 0.01 + 0.0093 + (0.002 if k % 2 else 0.0) for k in range(200)]
+    assert phase_shift(arr, 0.0, 0.01, margin_s=0.0003) == pytest.approx(0.0016, abs=1e-6)
+
+
+def test_phase_shift_refuses_arrivals_spread_over_the_period():
+    arr = [k * (1.0 / 30.0) for k in range(100)]  # ODOMETRY at 30 Hz against a 100 Hz loop
+    assert phase_shift(arr, 0.0, 0.01) is None
+    assert phase_shift(arr[:5], 0.0, 0.01) is None  # too few to judge
+
+
+def test_phase_shift_ignores_a_rare_late_outlier():
+    arr = [k * 0.01 + 0.004 for k in range(400)]
+    arr[100] += 0.005  # one sample 5 ms late (transport)
+    assert phase_shift(arr, 0.0, 0.01, margin_s=0.0) == pytest.approx(0.004, abs=1e-9)
+
+
+def test_locked_clock_moves_its_deadlines_to_the_samples_within_1_percent_per_tick():
+    arrivals = collections.deque(maxlen=400)
+    c = LoopClock(100.0, t0=0.0, lock=True, lock_every=50, arrivals=arrivals)
+    sample_phase = -0.0053
+    ages, periods, last = [], [], None
+    for k in range(600):
+        d = c.deadline
+        while len(arrivals) == 0 or arrivals[-1] + 0.01 <= d:  # the vehicle's samples up to now
+            arrivals.append((arrivals[-1] + 0.01) if arrivals else sample_phase)
+        c.woke(d)
+        if last is not None:
+            periods.append(d - last)
+        last = d
+        ages.append(d - arrivals[-1])
+    assert max(abs(p - 0.01) for p in periods) <= 0.0001 + 1e-12  # the period moves by 1 % at most
+    assert ages[0] == pytest.approx(0.0053)  # before: 5.3 ms old at each tick
+    assert all(a == pytest.approx(0.0003, abs=2e-4) for a in ages[-100:])  # after: the margin, 0.3 ms
+    assert c.locked and c.ticks == 600
+
+
+def test_unlocked_clock_keeps_its_grid():
+    arrivals = collections.deque([k * 0.01 + 0.0047 for k in range(100)])
+    c = LoopClock(100.0, t0=0.0, lock=False, arrivals=arrivals)
+    for _ in range(300):
+        c.woke(c.deadline)
+    assert c.deadline == pytest.approx(3.0) and not c.locked
+
+
+# ---- the precise timer ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("use_timerfd", [True, False])
+def test_deadline_timer_never_wakes_before_the_deadline(use_timerfd):
+    async def run() -> list[float]:
+        t = DeadlineTimer(use_timerfd)
+        try:
+            assert t.precise == (use_timerfd and sys.platform.startswith("linux"))
+            d = time.monotonic()
+            early = []
+            for _ in range(50):
+                d += 0.002
+                await t.sleep_until(d)
+                early.append(time.monotonic() - d)
+            await t.sleep_until(d - 1.0)  # a deadline in the past returns at once
+            return early
+        finally:
+            t.close()
+
+    lateness = asyncio.run(run())
+    assert min(lateness) >= 0.0
+
+
+def test_deadline_timer_cancelled_wait_leaves_it_usable():
+    async def run() -> None:
+        t = DeadlineTimer()
+        try:
+            task = asyncio.ensure_future(t.sleep_until(time.monotonic() + 10.0))
+            await asyncio.sleep(0.01)
+            task.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await task
+            d = time.monotonic() + 0.003
+            await t.sleep_until(d)
+            assert time.monotonic() >= d
+        finally:
+            t.close()
+
+    asyncio.run(run())

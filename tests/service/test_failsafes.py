@@ -77,6 +77,9 @@ def test_recoverable_failsafes():
             # whole link down: our Hold cannot arrive; PX4's own offboard loss (COM_OBL_RC_ACT=5) holds
             await _case(h, "link_drop", lambda: h.inject("link_drop", on=True), lambda: h.inject("link_drop", on=False), ("position_stale", "attitude_stale"), 2.0, times=times, by="failsafe:offboard_lost")
             assert h.app.sv.state == S.State.ENGAGED
+            # a slow link (0.2 s each way): samples keep arriving, younger than position_stale_s
+            # at arrival, so only the TIMESYNC round trip shows it
+            await _case(h, "link_latency", lambda: h.inject("link_delay", delay_s=0.2), lambda: h.inject("link_delay", delay_s=0.0), "link_latency", 2.0, times=times)
             assert h.app.sv.state == S.State.ENGAGED
             # geofence: climb through the ceiling at 4 m; Hold overshoots a little, and engaging
             # outside the fence is refused

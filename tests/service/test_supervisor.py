@@ -118,7 +118,7 @@ def test_never_arms_in_mission_rtl_land(mode):
 @pytest.mark.parametrize(
     "kw, word",
     [({"pos_valid": False}, "invalid"), ({"pos_age_s": 0.5}, "stale"), ({"healthy": False}, "healthy"), ({"connected": False}, "connected"),
-     ({"battery_pct": 14.0}, "below failsafe.battery_land_pct 15")],
+     ({"battery_pct": 14.0}, "below failsafe.battery_land_pct 15"), ({"link_rtt_s": 0.3}, "round trip 300 ms")],
 )
 def test_engage_refused_changes_nothing(kw, word):
     r = Run()
@@ -231,6 +231,7 @@ def _trigger(kw, limits=None, mode=Mode.OFFBOARD):
         ({"setpoint_overdue_s": 0.01}, "setpoint_expired", "hold"),
         ({"tilt_deg": 75.0}, "tilt", "hold"),
         ({"battery_pct": 9.0}, "battery_low", "land"),
+        ({"link_rtt_s": 0.4}, "link_latency", "hold"),
     ],
 )
 def test_failsafe_triggers(kw, reason, action):
@@ -250,7 +251,9 @@ def test_failsafe_values_and_bounds_recorded():
 
 def test_just_inside_bounds_do_not_trigger():
     r = Run().engaged()
-    r.tick(flight_mode="OFFBOARD", streaming=True, pos_age_s=0.29, att_age_s=0.29, link_age_s=1.4, reset_jump_m=1.9, tilt_deg=59.0, battery_pct=16.0, setpoint_overdue_s=-0.01)
+    r.tick(flight_mode="OFFBOARD", streaming=True, pos_age_s=0.29, att_age_s=0.29, link_age_s=1.4, reset_jump_m=1.9, tilt_deg=59.0, battery_pct=16.0, setpoint_overdue_s=-0.01, link_rtt_s=0.149)
+    assert r.sv.state == S.State.ENGAGED
+    r.tick(flight_mode="OFFBOARD", streaming=True, link_rtt_s=math.nan)  # not measured: no evidence either way
     assert r.sv.state == S.State.ENGAGED
 
 
