@@ -8,10 +8,10 @@ simulated vehicles (bench/simtap.py: ``offboardd sim`` plus a payload hook) fly 
 programme, one after the other:
 
 - offboardd: ``offboardd run`` as its own process (attitude + thrust offboard); the trajectory is
-  streamed at 50 Hz as ``follow`` commands (target position + velocity, no offset) over its
+  streamed at 50 Hz as ``follow`` commands (target position + velocity + acceleration, no offset) over its
   control socket, from one persistent connection.
 - px4: the sim's own PX4-like position controller; the same trajectory streamed at 50 Hz as
-  SET_POSITION_TARGET_LOCAL_NED (position + velocity, yaw held) in OFFBOARD from pymavlink.
+  SET_POSITION_TARGET_LOCAL_NED (position + velocity + acceleration, yaw held) in OFFBOARD from pymavlink.
 
 Programme (sim time; after take-off to 2.5 m and 5 s at the start point P0):
 hover (30 s; quick 10), 5 m north step (10 s), 3 m climb step (10 s), back to P0, a 3 m circle
@@ -84,9 +84,9 @@ class OffboarddDriver:
             raise RuntimeError(f"takeoff refused: {rep}")
         self.d.wait_ready(lambda s: s["state"] == "engaged", 60.0)
 
-    def send(self, pos: Vec, vel: Vec) -> None:
+    def send(self, pos: Vec, vel: Vec, acc: Vec) -> None:
         if self.streaming:
-            rep = self.req("follow", n=pos[0], e=pos[1], d=pos[2], vn=vel[0], ve=vel[1], vd=vel[2])
+            rep = self.req("follow", n=pos[0], e=pos[1], d=pos[2], vn=vel[0], ve=vel[1], vd=vel[2], an=acc[0], ae=acc[1], ad=acc[2])
             if not rep.get("ok"):
                 raise RuntimeError(f"follow refused: {rep}")
 
@@ -156,22 +156,22 @@ class Px4Driver:
         p = tuple(e["pos_ned"])
         t_end = time.monotonic() + 1.2  # PX4 wants the stream before OFFBOARD
         while time.monotonic() < t_end:
-            self.send(p, (0.0, 0.0, 0.0))
+            self.send(p, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             time.sleep(1.0 / SEND_HZ)
         for _ in range(5):
             self._cmd(176, 1.0, 6.0, 0.0)  # DO_SET_MODE custom main OFFBOARD
-            self.send(p, (0.0, 0.0, 0.0))
+            self.send(p, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             time.sleep(0.1)
             if c.truth()["mode"] == "OFFBOARD":
                 break
         else:
             raise RuntimeError("px4 baseline: OFFBOARD not entered")
 
-    def send(self, pos: Vec, vel: Vec) -> None:
+    def send(self, pos: Vec, vel: Vec, acc: Vec) -> None:
         if self.streaming:
-            mask = 0x1C0 | 0x800  # acceleration and yaw rate ignored
+            mask = 0x800  # yaw rate ignored; position, velocity and acceleration used
             self.m.mav.set_position_target_local_ned_send(0, 1, 1, 1, mask, pos[0], pos[1], pos[2], vel[0], vel[1], vel[2],
-                                                          0.0, 0.0, 0.0, self.yaw, 0.0)
+                                                          acc[0], acc[1], acc[2], self.yaw, 0.0)
 
     def hover_thrust_estimate(self) -> float:
         return float(self.sim.control.request("bench_hover")["px4_hte"])
@@ -213,6 +213,13 @@ def eight(p0: Vec, a: float, omega: float, ramp_s: float) -> Callable[[float], t
     return f
 
 
+def traj_acc(traj: Callable[[float], tuple[Vec, Vec]], t: float, h: float = 1e-3) -> Vec:
+    """The trajectory's acceleration (central difference of its velocity), fed forward to both."""
+    (_, v1), (_, v0) = traj(t + h), traj(max(0.0, t - h))
+    dt = t + h - max(0.0, t - h)
+    return ((v1[0] - v0[0]) / dt, (v1[1] - v0[1]) / dt, (v1[2] - v0[2]) / dt)
+
+
 def still(p: Vec) -> Callable[[float], tuple[Vec, Vec]]:
     return lambda t: (p, (0.0, 0.0, 0.0))
 
@@ -240,9 +247,10 @@ class Flight:
             if t >= seconds or time.monotonic() > wall_end:
                 break
             pos, vel = traj(t)
+            acc = traj_acc(traj, t)
             if at is not None:
                 at(t, self)
-            self.drv.send(pos, vel)
+            self.drv.send(pos, vel, acc)
             self.rows.append({"tag": tag, "t": t, "t_s": tr["t_s"], "sp": pos, "sp_vel": vel, "pos": tr["pos_ned"],
                               "est": tr["estimate"]["pos_ned"], "mode": tr["mode"], "crashed": tr["crashed"]})
             nxt += period
@@ -475,11 +483,10 @@ WHY = {
     "hover": "In a still hover both controllers sit on the estimate (compare the estimate columns); the truth figure "
              "is the estimator's own wander, which differs between the two vehicles (same seed, different timing), so "
              "it only averages out over seeds.",
-    "circle": "Both get the same position + velocity setpoints and neither an acceleration; what is left is the lag "
-              "behind the centripetal acceleration (v^2/r = 1.33 m/s^2 here), which only an acceleration feed-forward "
-              "removes (the follow command has no acceleration field); the law's drag term removes the drag part only.",
-    "eight": "As for the circle: no acceleration feed-forward is sent to either controller, so both lag on the "
-             "turns; the figure eight has the larger accelerations.",
+    "circle": "Both get the same position, velocity and acceleration (the centripetal v^2/r = 1.33 m/s^2) fed "
+              "forward; what the vehicle's own controller still lags by is the rotor drag (a velocity-proportional "
+              "force it does not model), which the law's drag term (OFB_DRAG_XY) feeds forward.",
+    "eight": "As for the circle, with larger and changing accelerations on the turns.",
     "wind": "Both hold against the wind with their velocity integrators; the window starts a fixed time after the "
             "wind comes on, so the figure is mostly how fast the integrator winds up.",
     "payload_dip": "The law's hover-thrust estimate and vertical integrator take up the extra weight more slowly than "
@@ -505,9 +512,9 @@ def ratio(a: float, b: float) -> float:
 def docs_section(results: dict[str, dict[str, dict[str, list[float]]]], cmd: str, loads: list[str], figs: list[str]) -> str:
     lines = ["## Flight quality (bench/flight_quality.py)", "", f"Command: `{cmd}`", "",
              B.machine_md({"load average during the runs (1/5/15 min, per vehicle)": "; ".join(loads)}), "",
-             "offboardd = the daemon flying attitude + thrust (follow commands, position + velocity at 50 Hz); "
+             "offboardd = the daemon flying attitude + thrust (follow commands, position + velocity + acceleration at 50 Hz); "
              "px4 = the sim's own PX4-like position controller fed the same trajectory as SET_POSITION_TARGET_LOCAL_NED "
-             "(position + velocity) in OFFBOARD. Mean over seeds; ratio = offboardd / px4 (<= 1: offboardd no worse). "
+             "(position + velocity + acceleration) in OFFBOARD. Mean over seeds; ratio = offboardd / px4 (<= 1: offboardd no worse). "
              "\"est\" = against the vehicle's own estimate instead of the ground truth.", ""]
     notes = []
     for model, per in results.items():

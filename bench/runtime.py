@@ -136,12 +136,39 @@ def analyse(rec: dict[str, Any], taps: dict[str, Any], w0: float, w1: float) -> 
     return f
 
 
-def run_rate(rate: float, seconds: float, idle_s: float, log: Any, phase_lock: bool = True) -> dict[str, float]:
-    out: dict[str, float] = {"load_before": float(B.loadavg().split()[0])}
+BARE_LOOP = """
+import asyncio, resource, sys, time
+from daemon.service.timer import DeadlineTimer
+async def main(rate, seconds):
+    t = DeadlineTimer(); d = time.monotonic(); r0 = resource.getrusage(resource.RUSAGE_SELF); w0 = time.monotonic()
+    for _ in range(int(rate * seconds)):
+        d += 1.0 / rate
+        await t.sleep_until(d)
+    r1 = resource.getrusage(resource.RUSAGE_SELF)
+    print(100.0 * (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / (time.monotonic() - w0))
+asyncio.run(main(float(sys.argv[1]), float(sys.argv[2])))
+"""
+
+
+def bare_loop_cpu(rate: float, seconds: float = 5.0) -> float:
+    """CPU % of one core of a Python process that does nothing but wake at ``rate`` (the floor
+    every Python loop at that rate pays on this host, measured in the same run)."""
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", BARE_LOOP, str(rate), str(seconds)], capture_output=True, text=True,
+                         timeout=seconds + 30, cwd=B.REPO, check=True).stdout
+    return float(out.strip().splitlines()[-1])
+
+
+def run_rate(rate: float, seconds: float, idle_s: float, log: Any, baseline: bool = False) -> dict[str, float]:
+    out: dict[str, float] = {"load_before": float(B.loadavg().split()[0]), "bare_loop_cpu_pct": bare_loop_cpu(rate)}
     with start_simtap(params=SIM_PARAMS) as sim:
         recpath = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"offboardd-bench-rec-{os.getpid()}-{int(rate)}.json")
         tappath = recpath.replace("-rec-", "-taps-")
-        cfg = B.daemon_config(rate).replace("  profile:", f"  phase_lock: {str(phase_lock).lower()}\n  profile:")
+        # the baseline: deadlines on a fixed grid, and every stream PX4 sends left on
+        cfg = B.daemon_config(rate, extra="connection:\n  unused_streams_off: false\n" if baseline else "")
+        if baseline:
+            cfg = cfg.replace("  profile:", "  phase_lock: false\n  profile:")
         with B.daemon_proc(sim, cfg, record=recpath) as d:
             d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 60.0)
             time.sleep(2.0)  # rates requested, parameter read done
@@ -228,6 +255,21 @@ def soak(minutes: float, rate: float = 100.0) -> dict[str, float]:
             "soak_failsafe_reasons": ",".join(sorted({str(e.get("reason")) for e in failsafes})) or "none", "soak_sim_slips": slips}
 
 
+def median_figures(runs: list[dict[str, float]]) -> dict[str, float]:
+    import statistics
+
+    out: dict[str, float] = {}
+    for k in runs[0]:
+        vals = [r[k] for r in runs if k in r and isinstance(r[k], (int, float)) and math.isfinite(r[k])]
+        out[k] = statistics.median(vals) if vals else math.nan
+    if len(runs) > 1:
+        for k in ("jitter_p99_ms", "e2e_p99_ms", "cpu_pct", "idle_cpu_pct"):
+            vals = [r.get(k, math.nan) for r in runs]
+            out[k + "_min"], out[k + "_max"] = min(vals), max(vals)
+    out["repeats"] = float(len(runs))
+    return out
+
+
 def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float]], soaked: dict[str, float] | None, cmd: str) -> str:
     cols = [("rate_hz", "rate achieved (Hz)"), ("jitter_p50_ms", "jitter p50 (ms)"), ("jitter_p99_ms", "jitter p99 (ms)"),
             ("jitter_max_ms", "jitter max (ms)"), ("overruns", "overruns"), ("drift_ms", "drift (ms)"),
@@ -237,14 +279,17 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
             ("downlink_p50_ms", "setpoint: end of tick -> vehicle p50 (ms)"), ("downlink_p99_ms", "... p99 (ms)"),
             ("tick_p99_ms", "tick run time p99 (ms)"),
             ("e2e_read_p50_ms", "e2e to sim step p50 (ms)"), ("e2e_read_p99_ms", "e2e to sim step p99 (ms)"), ("e2e_samples", "e2e samples"),
+            ("jitter_p99_ms_min", "jitter p99, least of the repeats (ms)"), ("jitter_p99_ms_max", "jitter p99, most of the repeats (ms)"),
+            ("e2e_p99_ms_min", "end-to-end p99, least of the repeats (ms)"), ("e2e_p99_ms_max", "end-to-end p99, most of the repeats (ms)"),
+            ("cpu_pct_min", "CPU %, least of the repeats"), ("cpu_pct_max", "CPU %, most of the repeats"), ("repeats", "repeats (medians above)"),
             ("cpu_pct", "CPU % of one core"), ("peak_rss_mb", "peak RSS (MB)"), ("idle_cpu_pct", "idle-connected CPU %"),
-            ("idle_rss_mb", "idle RSS (MB)"), ("sim_cpu_pct", "sim's CPU % (same host)"), ("sim_slips", "sim real-time slips (4 ms steps)"), ("load_before", "load avg (1 min) before"),
+            ("idle_rss_mb", "idle RSS (MB)"), ("bare_loop_cpu_pct", "a bare Python loop waking at this rate: CPU %"), ("sim_cpu_pct", "sim's CPU % (same host)"), ("sim_slips", "sim real-time slips (4 ms steps)"), ("load_before", "load avg (1 min) before"),
             ("load_after", "load avg after")]
-    rates = sorted(per_rate, key=lambda r: (abs(r), r < 0))  # a negative key: that rate with the phase lock off
+    rates = sorted(per_rate, key=lambda r: (abs(r), r < 0))  # a negative key: that rate's baseline run
     started = getattr(args, "started", None) or B.now_utc()
     lines = ["## Runtime (bench/runtime.py)", "", f"Command: `{cmd}`", "",
              B.machine_md().replace(f"- date: {B.now_utc()}", f"- date: {started} (measurement start)"), "",
-             "| figure | " + " | ".join(f"{int(abs(r))} Hz" + (" lock off" if r < 0 else "") for r in rates) + " |", "|---|" + "---|" * len(rates)]
+             "| figure | " + " | ".join(f"{int(abs(r))} Hz" + (" baseline" if r < 0 else "") for r in rates) + " |", "|---|" + "---|" * len(rates)]
     for key, label in cols:
         lines.append(f"| {label} | " + " | ".join(B.fmt(per_rate[r].get(key, math.nan), 2) for r in rates) + " |")
     if soaked:
@@ -317,8 +362,8 @@ def parse_output(text: str) -> tuple[dict[float, dict[str, float]], dict[str, fl
                 figs[k] = float(v)
             except ValueError:
                 pass
-        if name.startswith("runtime_unlocked_") and name.endswith("hz"):
-            per[-float(name[len("runtime_unlocked_"):-2])] = figs
+        if name.startswith("runtime_baseline_") and name.endswith("hz"):
+            per[-float(name[len("runtime_baseline_"):-2])] = figs
         elif name.startswith("runtime_") and name.endswith("hz"):
             per[float(name[len("runtime_"):-2])] = figs
         elif name == "runtime_soak":
@@ -332,8 +377,9 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="measured window per rate, s")
     ap.add_argument("--idle-seconds", type=float, default=20.0, help="idle-connected window per rate, s")
     ap.add_argument("--soak-minutes", type=float, default=0.0, help="RSS soak at 100 Hz, minutes (0 = none)")
-    ap.add_argument("--unlocked", action="store_true",
-                    help="also run each rate with control.phase_lock off (deadlines on a fixed grid), side by side")
+    ap.add_argument("--repeats", type=int, default=1, help="runs per rate (and per configuration); figures are medians")
+    ap.add_argument("--baseline", action="store_true",
+                    help="also run each rate with control.phase_lock and connection.unused_streams_off false, side by side")
     ap.add_argument("--write-docs", action="store_true", help="replace the runtime section of docs/BENCHMARKS.md")
     ap.add_argument("--from-output", metavar="FILE", help="measure nothing: rewrite the docs section from this script's saved output")
     args = ap.parse_args()
@@ -350,13 +396,19 @@ def main() -> int:
     args.started = f"{B.now_utc()}, load average {B.loadavg()}"
     print("started " + args.started, flush=True)
     for r in rates:
-        res = run_rate(r, args.seconds, args.idle_seconds, None)
-        per_rate[r] = res
-        print(B.kv_line(f"runtime_{int(r)}hz", res), flush=True)
-        if args.unlocked:
-            res_u = run_rate(r, args.seconds, args.idle_seconds, None, phase_lock=False)
-            per_rate[-r] = res_u
-            print(B.kv_line(f"runtime_unlocked_{int(r)}hz", res_u), flush=True)
+        # repeats interleave the two configurations, so a noisy minute on the shared host hits
+        # both; each figure is then the median over the repeats
+        runs: dict[bool, list[dict[str, float]]] = {False: [], True: []}
+        for i in range(args.repeats):
+            for base in ((False, True) if args.baseline else (False,)):
+                res = run_rate(r, args.seconds, args.idle_seconds, None, baseline=base)
+                runs[base].append(res)
+                print(B.kv_line(f"run_{'baseline_' if base else ''}{int(r)}hz_{i}", res), flush=True)
+        for base, lst in runs.items():
+            if lst:
+                med = median_figures(lst)
+                per_rate[-r if base else r] = med
+                print(B.kv_line(f"runtime_{'baseline_' if base else ''}{int(r)}hz", med), flush=True)
     soaked = soak(args.soak_minutes) if args.soak_minutes > 0 else None
     if soaked:
         print(B.kv_line("runtime_soak", soaked), flush=True)
@@ -367,7 +419,7 @@ def main() -> int:
     for r, res in per_rate.items():
         for k in ("rate_hz", "jitter_p50_ms", "jitter_p99_ms", "jitter_max_ms", "overruns", "drift_ms", "state_age_p50_ms",
                   "state_age_p99_ms", "e2e_p50_ms", "e2e_p99_ms", "cpu_pct", "peak_rss_mb", "idle_cpu_pct", "idle_rss_mb"):
-            final[f"r{int(r)}_{k}" if r > 0 else f"unlocked{int(-r)}_{k}"] = res.get(k, math.nan)
+            final[f"r{int(r)}_{k}" if r > 0 else f"baseline{int(-r)}_{k}"] = res.get(k, math.nan)
     if soaked:
         final["soak_slope_kb_per_min"] = soaked["soak_slope_kb_per_min"]
         final["soak_growth_after_1min_mb"] = soaked["soak_growth_after_1min_mb"]

@@ -20,6 +20,11 @@ connection:
   system_timeout_s: 10.0         # wait this long for an autopilot before retrying
   retry_backoff_max_s: 5.0       # longest pause between connection attempts (backoff doubles up to it)
   command_timeout_s: 3.0         # timeout of one vehicle command (hold, land, mode, param)
+  # Ask PX4 to stop the streams offboardd does not read on this link (ATTITUDE, ATTITUDE_QUATERNION,
+  # GLOBAL_POSITION_INT, HIGHRES_IMU, ALTITUDE, VFR_HUD, ATTITUDE_TARGET, GPS_RAW_INT): ~400 messages
+  # a second that MAVSDK would parse for nobody. Set false when another program (a GCS bridge,
+  # mavlink-router, a ROS node) reads the same link; PX4 restores its rates when it reboots.
+  unused_streams_off: true
 
 control:
   rate_hz: 50.0                  # control loop rate, 10..250 Hz (position and attitude are requested at it)
@@ -77,6 +82,7 @@ limits:
   max_takeoff_alt_m: 50.0
   max_speed_m_s: 10.0            # horizontal speed of velocity / follow / cruise commands
   max_vertical_speed_m_s: 3.0    # vertical speed of velocity / follow commands
+  max_acceleration_m_s2: 5.0     # |acceleration| a follow command may feed forward
   max_yaw_rate_deg_s: 90.0       # yaw rate of velocity commands
   max_ttl_s: 10.0                # longest time to live a velocity command may ask for (ctl velocity --for)
   max_waypoints: 1000            # most points in one waypoints command

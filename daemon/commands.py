@@ -23,7 +23,7 @@ Arguments, per command (``?`` = optional):
   profile     name
   sticks      roll, pitch, yaw in [-1, 1], throttle in [0, 1]
   waypoints   points: [[n, e, d] or [n, e, d, yaw_rad|null], ...], cruise_speed_m_s?, acceptance_radius_m?
-  follow      n, e, d, vn, ve, vd, offset?: [n, e, d]
+  follow      n, e, d, vn, ve, vd, offset?: [n, e, d], an?, ae?, ad? (all three or none)
 """
 
 from __future__ import annotations
@@ -128,6 +128,7 @@ class FollowCmd:
     ve: float
     vd: float
     offset_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    acc_ned: tuple[float, float, float] | None = None  # the target's acceleration, fed forward
 
 
 Command = Union[Status, Engage, Takeoff, Goto, Velocity, Hold, Land, Release, Profile, SticksCmd, WaypointsCmd, FollowCmd]
@@ -145,7 +146,7 @@ COMMANDS: dict[str, tuple[type, tuple[str, ...]]] = {
     "profile": (Profile, ("name",)),
     "sticks": (SticksCmd, ("roll", "pitch", "yaw", "throttle")),
     "waypoints": (WaypointsCmd, ("points", "cruise_speed_m_s", "acceptance_radius_m")),
-    "follow": (FollowCmd, ("n", "e", "d", "vn", "ve", "vd", "offset")),
+    "follow": (FollowCmd, ("n", "e", "d", "vn", "ve", "vd", "offset", "an", "ae", "ad")),
 }
 _NAME_OF = {cls: name for name, (cls, _) in COMMANDS.items()}
 
@@ -423,7 +424,16 @@ def _p_follow(a: _Args, limits: LimitsConfig, profiles: Any, geofence: Any) -> F
         raise a.err("vn/ve", f"target speed {speed:.2f} m/s exceeds limits.max_speed_m_s {limits.max_speed_m_s:g}")
     vmax = limits.max_vertical_speed_m_s
     _in_range(a, "vd", vd, -vmax, vmax, "m/s")  # type: ignore[arg-type]
-    return FollowCmd(n, e, d, vn, ve, vd, offset)  # type: ignore[arg-type]
+    acc = None
+    given = [k for k in ("an", "ae", "ad") if k in a.args]
+    if given:
+        if len(given) != 3:
+            raise a.err("an/ae/ad", "give all three acceleration components or none")
+        acc = tuple(a.number(k) for k in ("an", "ae", "ad"))
+        amag = math.sqrt(sum(x * x for x in acc))  # type: ignore[operator, misc]
+        if amag > limits.max_acceleration_m_s2:
+            raise a.err("an/ae/ad", f"target acceleration {amag:.2f} m/s^2 exceeds limits.max_acceleration_m_s2 {limits.max_acceleration_m_s2:g}")
+    return FollowCmd(n, e, d, vn, ve, vd, offset, acc)  # type: ignore[arg-type]
 
 
 _PARSERS = {
@@ -486,6 +496,8 @@ def to_request(cmd: Command) -> dict[str, Any]:
         return out
     if isinstance(cmd, FollowCmd):
         out.update(n=cmd.n, e=cmd.e, d=cmd.d, vn=cmd.vn, ve=cmd.ve, vd=cmd.vd, offset=list(cmd.offset_ned))
+        if cmd.acc_ned is not None:
+            out.update(an=cmd.acc_ned[0], ae=cmd.acc_ned[1], ad=cmd.acc_ned[2])
         return out
     for f in dataclasses.fields(cmd):
         v = getattr(cmd, f.name)

@@ -83,6 +83,8 @@ class ConnectionConfig:
     system_timeout_s: float = _f(10.0, "wait this long for an autopilot before retrying", 0.5, 600.0)
     retry_backoff_max_s: float = _f(5.0, "longest pause between connection attempts (backoff doubles up to it)", 0.1, 300.0)
     command_timeout_s: float = _f(3.0, "timeout of one vehicle command (hold, land, mode, param)", 0.1, 60.0)
+    unused_streams_off: bool = _f(True, "ask the vehicle to stop streams the daemon does not read on this link "
+                                  "(ATTITUDE, GLOBAL_POSITION_INT, HIGHRES_IMU, ...); off when another program shares the link")
 
 
 @dataclass(frozen=True)
@@ -146,6 +148,7 @@ class LimitsConfig:
     max_takeoff_alt_m: float = _f(50.0, "highest takeoff altitude", 0.1, 1000.0)
     max_speed_m_s: float = _f(10.0, "horizontal speed of a velocity / follow / cruise command", 0.1, 50.0)
     max_vertical_speed_m_s: float = _f(3.0, "vertical speed of a velocity / follow command", 0.1, 20.0)
+    max_acceleration_m_s2: float = _f(5.0, "acceleration feed-forward of a follow command (|a|)", 0.1, 50.0)
     max_yaw_rate_deg_s: float = _f(90.0, "yaw rate of a velocity command", 1.0, 1000.0)
     max_ttl_s: float = _f(10.0, "longest time to live a velocity command may ask for", 0.1, 600.0)
     max_waypoints: int = _f(1000, "most points in one waypoints command", 1, 100_000)

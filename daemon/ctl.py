@@ -180,6 +180,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for name in ("n", "e", "d", "vn", "ve", "vd"):
         p.add_argument(name, type=_finite, metavar=name.upper(), help="target " + _ARG_HELP[name])
     p.add_argument("--offset", type=_finite, nargs=3, metavar=("N", "E", "D"), help="offset from the target, m")
+    p.add_argument("--acc", type=_finite, nargs=3, metavar=("AN", "AE", "AD"), help="the target's acceleration, m/s^2 (fed forward)")
 
 
 # --- waypoint files --------------------------------------------------------------------------
@@ -327,6 +328,8 @@ def build_request(args: argparse.Namespace) -> dict[str, Any]:
         req = {"cmd": "follow", "n": args.n, "e": args.e, "d": args.d, "vn": args.vn, "ve": args.ve, "vd": args.vd}
         if args.offset is not None:
             req["offset"] = list(args.offset)
+        if args.acc is not None:
+            req.update(an=args.acc[0], ae=args.acc[1], ad=args.acc[2])
         return req
     raise AssertionError(c)
 

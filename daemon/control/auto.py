@@ -104,8 +104,9 @@ def auto_setpoint(
         return sp, s._replace(index=i, done=done)
     if isinstance(task, Follow):
         tp, tv, off = _vec3(task.target_pos_ned), _vec3(task.target_vel_ned), _vec3(task.offset_ned)
-        # position following (target + offset) with the target's velocity fed forward
-        sp = Setpoint(pos=(tp[0] + off[0], tp[1] + off[1], tp[2] + off[2]), vel=tv)
+        ta = _vec3(task.target_acc_ned)
+        # position following (target + offset) with the target's velocity (and acceleration) fed forward
+        sp = Setpoint(pos=(tp[0] + off[0], tp[1] + off[1], tp[2] + off[2]), vel=tv, acc=ta)
         return sp, s
     # no task: loiter where AUTO began
     return Setpoint(pos=o), s

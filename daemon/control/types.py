@@ -89,11 +89,13 @@ class Waypoints:
 
 @dataclass(frozen=True)
 class Follow:
-    """Follow a moving target: position target + offset, feed-forward of the target velocity."""
+    """Follow a moving target: position target + offset, feed-forward of the target velocity
+    and, when known, of its acceleration (NaN: none)."""
 
     target_pos_ned: np.ndarray
     target_vel_ned: np.ndarray
     offset_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    target_acc_ned: np.ndarray = field(default_factory=_nan3)
 
 
 AutoTask = Takeoff | Land | Waypoints | Follow

@@ -67,6 +67,7 @@ from daemon.flightlog import schema, snapshot, ulog
 
 FILE_RE = re.compile(r"^offboardd-\d{8}-\d{6}-\d{3}(-standby)?\.ulg$")
 _SYNC_EVERY_S = 1.0  # sync message + flush: a crash loses at most about this much
+_BATCH_S = 0.1  # the writer drains the queue in batches: ~10 wake-ups a second, not one per tick
 
 
 @dataclass(frozen=True)
@@ -505,6 +506,8 @@ class FlightRecorder:
                     fh.write(ulog.sync())
                     written += 11
                     fh.flush()
+                if kind == "data" and self._q.empty():
+                    time.sleep(_BATCH_S)  # let a batch of ticks queue up (a thread wake-up costs)
             except Exception as exc:
                 if self._failed_id != fid:
                     fail("write", exc)

@@ -61,7 +61,8 @@ CONTROL_INPUT = Format.of(
     "double ob_yaw_rad;double ob_yaw_rate_rad_s;bool ob_idle;"
     "uint32_t auto_seq;uint8_t auto_kind;double takeoff_alt_m;"
     "uint16_t wp_count;double wp_cruise_speed_m_s;double wp_acceptance_radius_m;"
-    "double[3] follow_target_pos_ned;double[3] follow_target_vel_ned;double[3] follow_offset_ned",
+    "double[3] follow_target_pos_ned;double[3] follow_target_vel_ned;double[3] follow_offset_ned;"
+    "double[3] follow_target_acc_ned",
 )
 AUTO_WAYPOINT = Format.of(
     "auto_waypoint",
@@ -250,7 +251,7 @@ class InputEncoder:
         kind = 0
         alt = math.nan
         wp = (0, math.nan, math.nan)
-        fol = (*_NAN3, *_NAN3, *_NAN3)
+        fol = (*_NAN3, *_NAN3, *_NAN3, *_NAN3)
         points: tuple = ()
         if isinstance(task, Takeoff):
             kind, alt = 1, float(task.alt_m)
@@ -264,7 +265,7 @@ class InputEncoder:
             wp = (len(points), float(task.cruise_speed_m_s), float(task.acceptance_radius_m))
         elif isinstance(task, Follow):
             kind = 4
-            fol = (*vec(task.target_pos_ned, 3), *vec(task.target_vel_ned, 3), *vec(task.offset_ned, 3))
+            fol = (*vec(task.target_pos_ned, 3), *vec(task.target_vel_ned, 3), *vec(task.offset_ned, 3), *vec(task.target_acc_ned, 3))
         elif task is not None:
             raise ValueError(f"unknown auto task type {type(task).__name__}")
         prev = self._last.get("auto")
@@ -394,6 +395,7 @@ class InputDecoder:
                 np.array(r["follow_target_pos_ned"], dtype=float),
                 np.array(r["follow_target_vel_ned"], dtype=float),
                 np.array(r["follow_offset_ned"], dtype=float),
+                np.array(r["follow_target_acc_ned"] if "follow_target_acc_ned" in (r.dtype.names or ()) else (math.nan,) * 3, dtype=float),  # absent in older logs
             )
         raise ValueError(f"auto task {auto_seq}: unknown kind code {int(r['auto_kind'])}")
 

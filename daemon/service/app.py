@@ -120,6 +120,7 @@ class App:
         self.controller = PositionController(cfg.params(self.profile))
         self.sv = S.Supervisor(limits=limits_from_config(cfg))
         self.vehicle = Vehicle(LinkConfig(url=cfg.connection.url, rate_hz=cfg.control.rate_hz,
+                                          unused_streams_off=cfg.connection.unused_streams_off,
                                           system_timeout_s=cfg.connection.system_timeout_s,
                                           retry_backoff_max_s=cfg.connection.retry_backoff_max_s,
                                           command_timeout_s=cfg.connection.command_timeout_s))
@@ -378,7 +379,11 @@ class App:
             task = src.auto
             if isinstance(task, Follow) and math.isfinite(src.follow_t_mono):
                 ahead = min(now - src.follow_t_mono, 1.0)  # extrapolate the target since its update
-                task = replace(task, target_pos_ned=np.asarray(task.target_pos_ned) + np.asarray(task.target_vel_ned) * ahead)
+                pos, vel, acc = np.asarray(task.target_pos_ned), np.asarray(task.target_vel_ned), np.asarray(task.target_acc_ned)
+                if np.all(np.isfinite(acc)):
+                    task = replace(task, target_pos_ned=pos + vel * ahead + 0.5 * acc * ahead * ahead, target_vel_ned=vel + acc * ahead)
+                else:
+                    task = replace(task, target_pos_ned=pos + vel * ahead)
             return ControlInput(Mode.AUTO, auto=task)
         return ControlInput(Mode.OFFBOARD, offboard=src.offboard)
 
@@ -716,7 +721,8 @@ class App:
             sp = OffboardSetpoint(vel_ned=np.array([cmd.vn, cmd.ve, cmd.vd]), yaw_rate_rad_s=yaw_rate)
             return self._set_source(Mode.OFFBOARD, Source("velocity", offboard=sp, expires_mono=now + ttl), now)
         if isinstance(cmd, C.FollowCmd):
-            f = Follow(np.array([cmd.n, cmd.e, cmd.d]), np.array([cmd.vn, cmd.ve, cmd.vd]), np.array(cmd.offset_ned, dtype=float))
+            f = Follow(np.array([cmd.n, cmd.e, cmd.d]), np.array([cmd.vn, cmd.ve, cmd.vd]), np.array(cmd.offset_ned, dtype=float),
+                       np.array(cmd.acc_ned if cmd.acc_ned is not None else (math.nan,) * 3, dtype=float))
             src = Source("follow", auto=f, expires_mono=now + self.cfg.failsafe.setpoint_ttl_s, follow_t_mono=now)
             return self._set_source(Mode.AUTO, src, now)
         return False, f"unsupported command {type(cmd).__name__}"

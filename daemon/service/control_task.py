@@ -45,7 +45,7 @@ def p99(values: "collections.deque[float] | list[float]") -> float:
     return s[min(len(s) - 1, int(math.ceil(0.99 * len(s))) - 1)]
 
 
-LOCK_MARGIN_S = 0.0003  # after the latest arrival: the sample is stored, the tick can use it
+LOCK_MARGIN_S = 0.001  # after the latest arrival: covers the uplink jitter (p99 ~1 ms), so late samples rarely wait a period
 LOCK_SLEW_S = 0.0001  # per tick: the period changes by at most 1 % while the phase moves
 LOCK_MIN_GAP = 0.4  # arrivals must leave this fraction of the period empty to lock at all
 LOCK_DEADBAND_S = 0.0002
@@ -192,19 +192,23 @@ class Watchdog:
         return t
 
     def _run(self) -> None:
+        # Sleep until the moment the loop would be late, not on a fixed poll: each wake-up of a
+        # thread costs (a bare 100 Hz wake-up loop is ~2 % of a core on this kind of host), and
+        # the deadline is then exact rather than up to one poll late.
         latched = False
-        while not self._stop.wait(self._poll_s):
+        while not self._stop.is_set():
             silent = time.monotonic() - self._last
             if silent <= self.stall_s:
                 latched = False
+                self._stop.wait(self.stall_s - silent + 0.001)
                 continue
-            if latched or not self._armed():
-                continue
-            latched = True
-            with self._lock:
-                self.tripped_s = silent
-                self.trips += 1
-            try:
-                self._on_stall(silent)
-            except Exception:  # the watchdog must survive whatever the callback does
-                pass
+            if not latched and self._armed():
+                latched = True
+                with self._lock:
+                    self.tripped_s = silent
+                    self.trips += 1
+                try:
+                    self._on_stall(silent)
+                except Exception:  # the watchdog must survive whatever the callback does
+                    pass
+            self._stop.wait(self._poll_s)  # stalled (or not armed): look again soon

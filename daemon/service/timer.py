@@ -55,6 +55,8 @@ class DeadlineTimer:
         self._fd = -1
         self._loop: asyncio.AbstractEventLoop | None = None
         self._fut: asyncio.Future[None] | None = None
+        self._spec = _Itimerspec()  # reused: one ctypes call per tick, no allocation
+        self._spec_ref = ctypes.byref(self._spec)
         if self._libc is not None:
             fd = self._libc.timerfd_create(CLOCK_MONOTONIC, TFD_NONBLOCK | TFD_CLOEXEC)
             if fd >= 0:
@@ -77,11 +79,11 @@ class DeadlineTimer:
 
     def _arm(self, t_mono: float) -> None:
         assert self._libc is not None
-        spec = _Itimerspec()
+        value = self._spec.it_value
         sec = int(t_mono)
-        spec.it_value.tv_sec = sec
-        spec.it_value.tv_nsec = max(1, int((t_mono - sec) * 1e9))  # 0/0 would disarm the timer
-        if self._libc.timerfd_settime(self._fd, TFD_TIMER_ABSTIME, ctypes.byref(spec), None) != 0:
+        value.tv_sec = sec
+        value.tv_nsec = max(1, int((t_mono - sec) * 1e9))  # 0/0 would disarm the timer
+        if self._libc.timerfd_settime(self._fd, TFD_TIMER_ABSTIME, self._spec_ref, None) != 0:
             raise OSError(ctypes.get_errno(), "timerfd_settime failed")
 
     def _readable(self) -> None:

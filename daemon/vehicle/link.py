@@ -102,7 +102,14 @@ class LinkConfig:
     system_timeout_s: float = 3.0
     retry_backoff_max_s: float = 10.0
     command_timeout_s: float = 3.0
+    unused_streams_off: bool = False
 
+
+# Streams PX4 sends on an onboard link that nothing here reads (message id, name): attitude comes
+# from ODOMETRY.q (the same EKF2 attitude, with the position's timestamp), the rest is for GCSs.
+UNUSED_STREAMS = ((30, "ATTITUDE"), (31, "ATTITUDE_QUATERNION"), (33, "GLOBAL_POSITION_INT"), (105, "HIGHRES_IMU"),
+                  (141, "ALTITUDE"), (74, "VFR_HUD"), (83, "ATTITUDE_TARGET"), (24, "GPS_RAW_INT"))
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
 PING_HZ = 10.0
 PING_FORGET_S = 5.0
@@ -355,15 +362,30 @@ class Vehicle:
             asyncio.ensure_future(self._request_rates())
 
     async def _request_rates(self) -> None:
-        """Ask for position and attitude at the control rate (again after every reconnect)."""
+        """Ask for the position (and attitude) at the control rate, and stop the streams nobody
+        reads (again after every reconnect: a rebooted PX4 is back to its defaults)."""
         assert self._tel
         rate = float(self.cfg.rate_hz)
-        for name, call in (("odometry", self._tel.set_rate_odometry_async), ("attitude_quaternion", self._tel.set_rate_attitude_quaternion_async)):
+        calls = [("odometry", self._tel.set_rate_odometry_async)]
+        if not self.cfg.unused_streams_off:
+            calls.append(("attitude_quaternion", self._tel.set_rate_attitude_quaternion_async))
+        for name, call in calls:
             try:
                 await self._async_call(f"set_rate_{name}", lambda cb, call=call: call(rate, cb), ok_names=("SUCCESS",))
                 log.info("rate_set", topic=name, rate_hz=rate)
             except CommandError as e:
                 log.warning("rate_not_set", topic=name, rate_hz=rate, result=e.result)
+        if self.cfg.unused_streams_off and self._md is not None:
+            for msg_id, _name in UNUSED_STREAMS:
+                # fire and forget: PX4 acks with COMMAND_ACK, which nothing here waits for; a
+                # stream that stays on costs CPU, nothing else
+                fields = {"target_system": 1, "target_component": 1, "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
+                          "param1": float(msg_id), "param2": -1.0, "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+                try:
+                    self._md.send_message(MavlinkMessage("COMMAND_LONG", 0, 0, 1, 1, json.dumps(fields)))
+                except Exception as e:  # noqa: BLE001
+                    log.warning("stream_off_failed", message=_name, error=repr(e))
+            log.info("streams_off", messages=[n for _, n in UNUSED_STREAMS], why="connection.unused_streams_off")
 
     # ---- snapshot for the control task ----
     def snapshot(self, now_mono: float | None = None, rc_available_timeout_s: float = 0.5) -> tm.Snapshot:
@@ -375,8 +397,11 @@ class Vehicle:
                 odom, t_odom = lpn, t_lpn
         att, t_att = self.att.get()
         q = att[0] if att else None
-        if q is None and odom is not None and odom.q_ned_frd is not None:
-            q, t_att = odom.q_ned_frd, t_odom
+        att_t_s = att[1] if att else math.nan
+        # the newer of ATTITUDE_QUATERNION and ODOMETRY.q (the same EKF2 attitude; the former is
+        # off with connection.unused_streams_off)
+        if odom is not None and odom.q_ned_frd is not None and (q is None or t_odom >= t_att):
+            q, t_att, att_t_s = odom.q_ned_frd, t_odom, odom.t_s
         q = tm.unit_quaternion(q)  # None when not finite or not a rotation: attitude invalid
         hb, t_hb = self.heartbeat.get()
         health, _ = self.health.get()
@@ -394,7 +419,7 @@ class Vehicle:
             odom=odom,
             odom_age_s=now - t_odom,
             q_ned_frd=q,
-            att_t_s=att[1] if att else math.nan,
+            att_t_s=att_t_s,
             att_age_s=now - t_att,
             armed=bool(hb[0]) if hb else False,
             flight_mode=hb[1] if hb else "UNKNOWN",

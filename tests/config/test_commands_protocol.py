@@ -49,6 +49,8 @@ GOOD = [
      K.FollowCmd(1.0, 2.0, -3.0, 1.0, 0.0, 0.0, (0.0, 0.0, 0.0))),
     ({"cmd": "follow", "n": 1, "e": 2, "d": -3, "vn": 1, "ve": 0, "vd": 0, "offset": [0, -2, -1]},
      K.FollowCmd(1.0, 2.0, -3.0, 1.0, 0.0, 0.0, (0.0, -2.0, -1.0))),
+    ({"cmd": "follow", "n": 1, "e": 2, "d": -3, "vn": 1, "ve": 0, "vd": 0, "an": -0.5, "ae": 1.5, "ad": 0},
+     K.FollowCmd(1.0, 2.0, -3.0, 1.0, 0.0, 0.0, (0.0, 0.0, 0.0), (-0.5, 1.5, 0.0))),
 ]
 
 
@@ -132,6 +134,9 @@ BAD = [
     (req(cmd="follow", n=0, e=0, d=-3, vn=0, ve=0), "follow: missing field 'vd'"),
     (req(cmd="follow", n=0, e=0, d=-3, vn=30, ve=0, vd=0), "follow: vn/ve: target speed 30.00 m/s exceeds"),
     (req(cmd="follow", n=0, e=0, d=-3, vn=0, ve=0, vd=0, offset=[0, 0]), "follow: offset: must be [n, e, d]"),
+    (req(cmd="follow", n=0, e=0, d=-3, vn=0, ve=0, vd=0, an=1.0), "follow: an/ae/ad: give all three"),
+    (req(cmd="follow", n=0, e=0, d=-3, vn=0, ve=0, vd=0, an=4.0, ae=4.0, ad=0.0), "follow: an/ae/ad: target acceleration 5.66 m/s^2 exceeds limits.max_acceleration_m_s2 5"),
+    (req(cmd="follow", n=0, e=0, d=-3, vn=0, ve=0, vd=0, an="x", ae=0, ad=0), "follow: an"),
     (req(cmd="follow", n=0, e=0, d=-3, vn=0, ve=0, vd=0, offset=[0, 0, 3]), "follow: d: altitude 0 m"),
 ]
 

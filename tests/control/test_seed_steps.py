@@ -513,6 +513,19 @@ def test_auto_follow_position_and_velocity_feed_forward():
     assert not out.auto_done
 
 
+def test_auto_follow_acceleration_fed_forward():
+    """The target's acceleration goes into the acceleration setpoint (no acceleration: as before)."""
+    from daemon.control.types import Follow
+    c = airborne(replace(FAST, acc_hor_max=50.0, drag_lin_xy=0.0))
+    on_target = state(pos=(5.0, 0.0, -10.0), vel=(1.0, 0.0, 0.0))
+    f0 = Follow(np.array([5.0, 0.0, -10.0]), np.array([1.0, 0.0, 0.0]))
+    f1 = replace(f0, target_acc_ned=np.array([0.0, 1.5, 0.0]))
+    a0 = run(c, on_target, ControlInput(Mode.AUTO, auto=f0), 30).acc_sp_ned
+    a1 = run(c, on_target, ControlInput(Mode.AUTO, auto=f1), 30).acc_sp_ned
+    assert a1[1] - a0[1] == pytest.approx(1.5, abs=0.05)
+    assert a1[0] == pytest.approx(a0[0], abs=0.05)
+
+
 def test_offboard_yaw_and_yaw_rate():
     c = airborne()
     out = c.update(state(), ofb(pos=(0.0, 0.0, -10.0), yaw=2.0), DT)

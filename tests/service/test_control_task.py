@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from daemon.service.control_task import DT_MAX_S, DT_MIN_S, LoopClock, Watchdog, control_dt, p99, phase_shift
+from daemon.service.control_task import DT_MAX_S, DT_MIN_S, LOCK_MARGIN_S, LoopClock, Watchdog, control_dt, p99, phase_shift
 from daemon.service.timer import DeadlineTimer
 
 
@@ -120,7 +120,7 @@ def test_locked_clock_moves_its_deadlines_to_the_samples_within_1_percent_per_ti
         ages.append(d - arrivals[-1])
     assert max(abs(p - 0.01) for p in periods) <= 0.0001 + 1e-12  # the period moves by 1 % at most
     assert ages[0] == pytest.approx(0.0053)  # before: 5.3 ms old at each tick
-    assert all(a == pytest.approx(0.0003, abs=2e-4) for a in ages[-100:])  # after: the margin, 0.3 ms
+    assert all(a == pytest.approx(LOCK_MARGIN_S, abs=2e-4) for a in ages[-100:])  # after: the margin
     assert c.locked and c.ticks == 600
 
 

@@ -42,6 +42,10 @@ class FakePx4:
     commands: list[tuple[int, tuple[float, ...]]] = field(default_factory=list)
     attitude_targets: list[tuple[float, float]] = field(default_factory=list)  # (host time, thrust)
     rc_chan: list[int] | None = None
+    timesync_delay_s: float = 0.0  # answers to TIMESYNC requests go out this much later
+    timesyncs_answered: int = 0
+    answer_timesync: bool = True
+    attitude_quaternion_on: bool = True
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -86,7 +90,8 @@ class FakePx4:
                 t_us = int((now - self.t0) * 1e6)
                 n, e, d = self.pos
                 self.send(m.MAVLink_odometry_message(t_us, 1, 12, n, e, d, [1, 0, 0, 0], 0.0, 0.0, 0.0, 0, 0, 0, [float("nan")] * 21, [float("nan")] * 21, self.reset_counter, 0, 100))
-                self.send(m.MAVLink_attitude_quaternion_message(t_us // 1000, 1, 0, 0, 0, 0, 0, 0, [0, 0, 0, 0]))
+                if self.attitude_quaternion_on:
+                    self.send(m.MAVLink_attitude_quaternion_message(t_us // 1000, 1, 0, 0, 0, 0, 0, 0, [0, 0, 0, 0]))
                 if self.rc_chan is not None:
                     ch = (self.rc_chan + [0] * 18)[:18]
                     self.send(m.MAVLink_rc_channels_message(t_us // 1000, len(self.rc_chan), *ch, 200))
@@ -107,7 +112,14 @@ class FakePx4:
 
     def _handle(self, msg: m.MAVLink_message) -> None:
         t = msg.get_type()
-        if t == "SET_ATTITUDE_TARGET":
+        if t == "TIMESYNC" and msg.tc1 == 0 and not self.silent and self.answer_timesync:
+            reply = m.MAVLink_timesync_message(int((time.monotonic() - self.t0) * 1e9), msg.ts1)
+            self.timesyncs_answered += 1
+            if self.timesync_delay_s > 0:
+                threading.Timer(self.timesync_delay_s, self.send, (reply,)).start()
+            else:
+                self.send(reply)
+        elif t == "SET_ATTITUDE_TARGET":
             self.attitude_targets.append((time.monotonic(), msg.thrust))
         elif t == "COMMAND_LONG":
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)

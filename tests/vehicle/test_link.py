@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 
 import numpy as np
@@ -180,5 +181,57 @@ def test_connection_that_cannot_open_is_retried_not_fatal():
             assert not v.connected and v._task is not None and not v._task.done()
         finally:
             await v.close()
+
+    run(main())
+
+
+def test_unused_streams_off_and_attitude_from_odometry():
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, armed=True, custom_mode=OFFBOARD, odom_hz=50.0) as px4:
+            v = Vehicle(LinkConfig(url=f"udpin://127.0.0.1:{port}", rate_hz=50.0, system_timeout_s=2.0, command_timeout_s=1.0,
+                                   unused_streams_off=True))
+            await v.start()
+            try:
+                assert await _until(lambda: v.connected and v.snapshot().odom is not None)
+                # every stream nothing reads is switched off (-1); ODOMETRY at the control rate
+                for msg_id in (30, 31, 33, 105, 141, 74, 83, 24):
+                    assert await _until(lambda msg_id=msg_id: _interval_requests(px4, msg_id)), msg_id
+                    assert _interval_requests(px4, msg_id) == [-1.0], msg_id
+                assert _interval_requests(px4, 331) == [pytest.approx(20000)]
+                # the attitude is ODOMETRY's (the fake also sends ATTITUDE_QUATERNION: the newer wins)
+                px4.attitude_quaternion_on = False
+                await asyncio.sleep(0.3)
+                s = v.snapshot()
+                assert s.att_age_s < 0.2 and s.att_age_s == pytest.approx(s.odom_age_s)
+                assert np.allclose(s.q_ned_frd, (1.0, 0.0, 0.0, 0.0))
+            finally:
+                await v.close()
+
+    run(main())
+
+
+def test_link_round_trip_from_timesync():
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, armed=True, custom_mode=OFFBOARD) as px4:
+            v = Vehicle(LinkConfig(url=f"udpin://127.0.0.1:{port}", rate_hz=50.0, system_timeout_s=2.0, command_timeout_s=1.0))
+            await v.start()
+            try:
+                assert await _until(lambda: v.connected)
+                assert await _until(lambda: len(v.rtts) >= 3)
+                fast = v.snapshot().link_rtt_s
+                assert 0.0 < fast < 0.1
+                px4.timesync_delay_s = 0.3  # a slow link: answers 0.3 s late
+                assert await _until(lambda: v.snapshot().link_rtt_s > 0.3, timeout_s=5.0)
+                assert v.snapshot().link_rtt_s < 1.0
+                # answers stop (the link drops them all): no measurement is no evidence, NaN
+                px4.timesync_delay_s = 0.0
+                px4.answer_timesync = False
+                assert await _until(lambda: math.isnan(v.snapshot().link_rtt_s), timeout_s=6.0)
+            finally:
+                await v.close()
 
     run(main())
