@@ -38,11 +38,16 @@ def control_dt(t_est_s: float, t_prev_s: float | None, period_s: float) -> float
     return min(DT_MAX_S, max(DT_MIN_S, dt))
 
 
-def p99(values: "collections.deque[float] | list[float]") -> float:
+def pct(values: "collections.deque[float] | list[float]", q: float) -> float:
+    """The q-th percentile (nearest rank), NaN for no values."""
     if not values:
         return math.nan
     s = sorted(values)
-    return s[min(len(s) - 1, int(math.ceil(0.99 * len(s))) - 1)]
+    return s[max(0, min(len(s) - 1, int(math.ceil(q / 100.0 * len(s))) - 1))]
+
+
+def p99(values: "collections.deque[float] | list[float]") -> float:
+    return pct(values, 99.0)
 
 
 LOCK_MARGIN_S = 0.001  # after the latest arrival: covers the uplink jitter (p99 ~1 ms), so late samples rarely wait a period
@@ -150,11 +155,15 @@ class LoopClock:
             "rate_hz": 1.0 / self.period_s,
             "ticks": self.ticks,
             "overruns": self.overruns,
+            "jitter_p50_ms": pct(self.jitter_s, 50.0) * 1e3,
             "jitter_p99_ms": p99(self.jitter_s) * 1e3,
+            "jitter_max_ms": (max(self.jitter_s) * 1e3) if self.jitter_s else math.nan,
+            "state_age_p50_ms": pct(self.state_age_s, 50.0) * 1e3,
             "state_age_p99_ms": p99(self.state_age_s) * 1e3,
             "state_age_last_ms": (self.state_age_s[-1] * 1e3) if self.state_age_s else math.nan,
             "compute_p99_ms": p99(self.compute_s) * 1e3,
             "phase_locked": self.locked,
+            "phase_moved_ms": self.phase_moved_s * 1e3,
         }
 
 

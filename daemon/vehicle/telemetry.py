@@ -95,15 +95,20 @@ def rotate_frd_to_ned(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def decode_odometry(fields: dict[str, Any]) -> Odometry:
-    q = np.array([_f(c) for c in fields.get("q", [math.nan] * 4)], dtype=float)
+    # Plain floats until the end: this runs for every ODOMETRY (100+ a second, on MAVSDK's
+    # callback thread holding the GIL), and numpy's per-call overhead dominates on 4-vectors.
+    ql = [_f(c) for c in fields.get("q", (math.nan,) * 4)]
+    q_ok = len(ql) == 4 and all(math.isfinite(c) for c in ql)
+    q = np.array(ql, dtype=float)
     vel = np.array([_f(fields.get("vx")), _f(fields.get("vy")), _f(fields.get("vz"))])
-    if int(fields.get("child_frame_id", 0)) in _BODY_FRAMES and np.all(np.isfinite(q)):
+    if int(fields.get("child_frame_id", 0)) in _BODY_FRAMES and q_ok:
         vel = rotate_frd_to_ned(q, vel)
+    unit = q_ok and abs(math.sqrt(sum(c * c for c in ql)) - 1.0) < 0.1
     return Odometry(
         t_s=_f(fields.get("time_usec")) * 1e-6,
         pos_ned=np.array([_f(fields.get("x")), _f(fields.get("y")), _f(fields.get("z"))]),
         vel_ned=vel,
-        q_ned_frd=q if np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 0.1 else None,
+        q_ned_frd=q if unit else None,
         reset_counter=int(fields.get("reset_counter", 0) or 0),
         quality=int(fields.get("quality", -1) if fields.get("quality") is not None else -1),
     )

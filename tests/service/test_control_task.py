@@ -171,3 +171,12 @@ def test_deadline_timer_cancelled_wait_leaves_it_usable():
             t.close()
 
     asyncio.run(run())
+
+
+def test_status_figures_percentiles():
+    c = LoopClock(100.0, t0=0.0)
+    for k in range(100):
+        c.woke(c.deadline + (k + 1) * 1e-5)  # 0.01 .. 1.0 ms late
+    f = c.figures()
+    assert f["jitter_p50_ms"] == pytest.approx(0.5) and f["jitter_p99_ms"] == pytest.approx(0.99)
+    assert f["jitter_max_ms"] == pytest.approx(1.0) and math.isnan(f["state_age_p50_ms"])
