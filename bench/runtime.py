@@ -305,40 +305,40 @@ def docs_section(args: argparse.Namespace, per_rate: dict[float, dict[str, float
                   "(position_stale = no position sample for 0.3 s)."]
     lines += ["", "Targets (100 Hz): p99 jitter < 1 ms, end-to-end p99 < 5 ms, < 10 % of one core, flat memory.", ""]
     r100 = per_rate.get(100.0)
+    b100 = per_rate.get(-100.0)
     notes = []
     if r100:
-        if not r100.get("jitter_p99_ms", math.inf) < 1.0:
-            notes.append(f"- p99 jitter at 100 Hz is {B.fmt(r100.get('jitter_p99_ms'), 2)} ms: NOT met. The p50 (~1 ms) is asyncio's "
-                         "own: its epoll selector rounds a timeout up to whole milliseconds, so a sleep to the deadline wakes up "
-                         "to 1 ms late even on an idle host. The tail is scheduling on the loaded 2-core host (load average in "
-                         "the table) and the GIL shared with MAVSDK's callback threads: the tick's own run time p99 is "
-                         f"{B.fmt(r100.get('tick_p99_ms'), 2)} ms while one control-law update takes tens of microseconds at the median "
-                         "(bench/controller_step.py), i.e. the tick is preempted. Fix to try: sleep to ~1.5 ms before the "
-                         "deadline, then a short busy wait; rerun on a quiet host.")
-        if not r100.get("e2e_p99_ms", math.inf) < 5.0:
-            notes.append(f"- end-to-end p99 at 100 Hz is {B.fmt(r100.get('e2e_p99_ms'), 2)} ms (p50 {B.fmt(r100.get('e2e_p50_ms'), 2)}): "
-                         "NOT met. The loop is clocked, not triggered by the sample: a sample waits for the next tick "
-                         f"(state age p50 {B.fmt(r100.get('state_age_p50_ms'), 2)} / p99 {B.fmt(r100.get('state_age_p99_ms'), 2)} ms; "
-                         "at 50 Hz the sample stream and the loop run at the same rate with a fixed, arbitrary phase, so "
-                         "every sample waits about the same), plus the uplink tail (vehicle -> MAVSDK callback p99 "
-                         f"{B.fmt(r100.get('uplink_p99_ms'), 2)} ms: MAVSDK's receive thread behind the GIL on a busy host). "
-                         "The downlink (tick -> vehicle) is well under 1 ms at p50. A tick triggered by, or phase-locked to, "
-                         "the ODOMETRY arrival would remove most of the wait.")
-        if not r100.get("cpu_pct", math.inf) < 10.0:
-            notes.append(f"- CPU at 100 Hz is {B.fmt(r100.get('cpu_pct'), 1)} % of one core: NOT met. Idle-connected (the loop ticks, "
-                         f"no law computed, nothing sent) is already {B.fmt(r100.get('idle_cpu_pct'), 1)} %: MAVSDK's threads and "
-                         "the telemetry requested at the loop rate (ODOMETRY through mavlink_direct as JSON text parsed in "
-                         "Python per message, ATTITUDE_QUATERNION through the telemetry plugin) are most of it; the law "
-                         "and the setpoints are the difference.")
+        vs = (lambda k, d=2: f" (baseline {B.fmt(b100.get(k), d)})") if b100 else (lambda k, d=2: "")
+        met = lambda ok: "met" if ok else "NOT met"  # noqa: E731
+        j99, e99, cpu = r100.get("jitter_p99_ms", math.inf), r100.get("e2e_p99_ms", math.inf), r100.get("cpu_pct", math.inf)
+        notes.append(f"- jitter p99 at 100 Hz {B.fmt(j99, 2)} ms{vs('jitter_p99_ms')}: {met(j99 < 1.0)}. The deadline is a Linux "
+                     "timerfd armed at the absolute CLOCK_MONOTONIC time and read through the event loop (asyncio's own "
+                     "sleep rounds its epoll timeout up to a whole millisecond: p50 ~1 ms late by construction); what is "
+                     "left is scheduling on the shared 2-core host and the GIL held by MAVSDK's callback thread.")
+        notes.append(f"- end-to-end p99 at 100 Hz {B.fmt(e99, 2)} ms (p50 {B.fmt(r100.get('e2e_p50_ms'), 2)}){vs('e2e_p99_ms')}: {met(e99 < 5.0)}. "
+                     "The deadlines are phase-locked to the ODOMETRY arrivals (control.phase_lock): 1 ms after the latest "
+                     "arrival of the cycle, where PX4's 4 ms stream scheduler puts the 100 Hz samples on two phases 2 ms "
+                     f"apart, so a sample waits ~1-3 ms (state age p50 {B.fmt(r100.get('state_age_p50_ms'), 2)} / p99 "
+                     f"{B.fmt(r100.get('state_age_p99_ms'), 2)} ms){vs('state_age_p99_ms')}; the baseline waits for a fixed, "
+                     "arbitrary phase. The tail is samples that arrive after the locked deadline (uplink tail) and wait a period.")
+        notes.append(f"- CPU at 100 Hz {B.fmt(cpu, 1)} % of one core{vs('cpu_pct', 1)}, idle-connected "
+                     f"{B.fmt(r100.get('idle_cpu_pct'), 1)} %{vs('idle_cpu_pct', 1)}: {met(cpu < 10.0)}. A Python process that does "
+                     f"nothing but wake at 100 Hz costs {B.fmt(r100.get('bare_loop_cpu_pct'), 1)} % here (measured in the same run); "
+                     "MAVSDK's receive and timer threads are about half of the rest. The daemon switches off the streams it "
+                     "does not read (connection.unused_streams_off: ~400 messages a second fewer for MAVSDK to parse), takes the "
+                     "attitude from ODOMETRY, and its watchdog thread sleeps to the deadline instead of polling. The run-to-run "
+                     "spread on this host is large (least/most of the repeats in the table).")
     if soaked and abs(soaked["soak_slope_kb_per_min"]) > 100.0:
         notes.append(f"- memory is not flat: {B.fmt(soaked['soak_slope_kb_per_min'], 1)} kB/min after the first minute.")
-    lines += notes or ["- all targets met in this run."]
+    lines += notes
     lines += ["", "Method: bench/simtap.py timestamps at the vehicle (ODOMETRY handed to the kernel; kernel receive time of "
               "SET_ATTITUDE_TARGET); bench/daemonprobe.py records which sample each tick used and what it sent, so each "
               "arriving setpoint is paired with the sample it was computed from. \"e2e to sim step\" adds the wait for the "
               "sim's 4 ms physics step that reads its socket. Jitter = wake-up time minus the absolute deadline. "
               "CPU/RSS of the engaged runs are of the probe process (the daemon + a per-tick append of a few us); the soak is "
-              "plain `offboardd run`."]
+              "plain `offboardd run`. Baseline = the same daemon with control.phase_lock and connection.unused_streams_off "
+              "false (the timerfd and the watchdog change are in both). With --repeats the two configurations alternate "
+              "and every figure is the median of its runs."]
     return "\n".join(lines)
 
 

@@ -62,9 +62,10 @@ def unexplained_jump_m(prev: tm.Odometry, od: tm.Odometry) -> float:
     dt = od.t_s - prev.t_s
     if not (math.isfinite(dt) and 0.0 < dt <= JUMP_CHECK_MAX_DT_S):
         return 0.0
-    v = 0.5 * (np.asarray(prev.vel_ned, dtype=float) + np.asarray(od.vel_ned, dtype=float))
-    miss = np.asarray(od.pos_ned, dtype=float) - np.asarray(prev.pos_ned, dtype=float) - v * dt
-    return float(np.linalg.norm(miss)) if np.all(np.isfinite(miss)) else 0.0
+    p0, p1 = np.asarray(prev.pos_ned, dtype=float).tolist(), np.asarray(od.pos_ned, dtype=float).tolist()
+    v0, v1 = np.asarray(prev.vel_ned, dtype=float).tolist(), np.asarray(od.vel_ned, dtype=float).tolist()
+    miss = [b - a - 0.5 * (va + vb) * dt for a, b, va, vb in zip(p0, p1, v0, v1)]
+    return math.sqrt(sum(m * m for m in miss)) if all(math.isfinite(m) for m in miss) else 0.0
 
 
 def limits_from_config(cfg: Config) -> S.Limits:
@@ -363,9 +364,10 @@ class App:
         od = snap.odom
         if od is None or not snap.healthy:
             return False
-        pos, vel = np.asarray(od.pos_ned), np.asarray(od.vel_ned)
-        # finite and physically plausible for a multicopter (not a corrupted or runaway estimate)
-        return bool(np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.abs(pos) < 1e5) and np.all(np.abs(vel) < 100.0))
+        # finite and physically plausible for a multicopter (not a corrupted or runaway estimate);
+        # plain floats: twice per tick, and numpy's per-call cost dominates on 3-vectors
+        return all(math.isfinite(x) and abs(x) < 1e5 for x in np.asarray(od.pos_ned, dtype=float).tolist()) and \
+            all(math.isfinite(x) and abs(x) < 100.0 for x in np.asarray(od.vel_ned, dtype=float).tolist())
 
     def _control_input(self, now: float, state: VehicleState) -> ControlInput:
         mode = self.sv.mode or Mode.OFFBOARD

@@ -361,6 +361,18 @@ class Vehicle:
         if self.connected and self._tel is not None:
             asyncio.ensure_future(self._request_rates())
 
+    def _set_interval_off(self, msg_id: int, name: str) -> None:
+        """SET_MESSAGE_INTERVAL -1, fire and forget: PX4 acks with COMMAND_ACK, which nothing
+        here waits for; a stream that stays on costs CPU, nothing else."""
+        if self._md is None:
+            return
+        fields = {"target_system": 1, "target_component": 1, "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
+                  "param1": float(msg_id), "param2": -1.0, "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+        try:
+            self._md.send_message(MavlinkMessage("COMMAND_LONG", 0, 0, 1, 1, json.dumps(fields)))
+        except Exception as e:  # noqa: BLE001
+            log.warning("stream_off_failed", message=name, error=repr(e))
+
     async def _request_rates(self) -> None:
         """Ask for the position (and attitude) at the control rate, and stop the streams nobody
         reads (again after every reconnect: a rebooted PX4 is back to its defaults)."""
@@ -376,16 +388,20 @@ class Vehicle:
             except CommandError as e:
                 log.warning("rate_not_set", topic=name, rate_hz=rate, result=e.result)
         if self.cfg.unused_streams_off and self._md is not None:
-            for msg_id, _name in UNUSED_STREAMS:
-                # fire and forget: PX4 acks with COMMAND_ACK, which nothing here waits for; a
-                # stream that stays on costs CPU, nothing else
-                fields = {"target_system": 1, "target_component": 1, "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
-                          "param1": float(msg_id), "param2": -1.0, "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
-                try:
-                    self._md.send_message(MavlinkMessage("COMMAND_LONG", 0, 0, 1, 1, json.dumps(fields)))
-                except Exception as e:  # noqa: BLE001
-                    log.warning("stream_off_failed", message=_name, error=repr(e))
+            for msg_id, name in UNUSED_STREAMS:
+                self._set_interval_off(msg_id, name)
             log.info("streams_off", messages=[n for _, n in UNUSED_STREAMS], why="connection.unused_streams_off")
+            # LOCAL_POSITION_NED is the fallback for a vehicle that does not stream ODOMETRY:
+            # off only once ODOMETRY is seen to arrive at the new rate
+            n0 = self.odom.count
+            for _ in range(30):
+                await asyncio.sleep(0.1)
+                if self.odom.count >= n0 + 5:
+                    self._set_interval_off(32, "LOCAL_POSITION_NED")
+                    log.info("streams_off", messages=["LOCAL_POSITION_NED"], why="ODOMETRY streams")
+                    break
+            else:
+                log.warning("odometry_not_streaming", keeps="LOCAL_POSITION_NED (attitude then from ATTITUDE_QUATERNION if streamed)")
 
     # ---- snapshot for the control task ----
     def snapshot(self, now_mono: float | None = None, rc_available_timeout_s: float = 0.5) -> tm.Snapshot:

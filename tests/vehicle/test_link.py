@@ -196,7 +196,7 @@ def test_unused_streams_off_and_attitude_from_odometry():
             try:
                 assert await _until(lambda: v.connected and v.snapshot().odom is not None)
                 # every stream nothing reads is switched off (-1); ODOMETRY at the control rate
-                for msg_id in (30, 31, 33, 105, 141, 74, 83, 24):
+                for msg_id in (30, 31, 33, 105, 141, 74, 83, 24, 32):  # 32 LOCAL_POSITION_NED once ODOMETRY flows
                     assert await _until(lambda msg_id=msg_id: _interval_requests(px4, msg_id)), msg_id
                     assert _interval_requests(px4, msg_id) == [-1.0], msg_id
                 assert _interval_requests(px4, 331) == [pytest.approx(20000)]
