@@ -50,7 +50,7 @@ def p99(values: "collections.deque[float] | list[float]") -> float:
     return pct(values, 99.0)
 
 
-LOCK_MARGIN_S = 0.001  # after the latest arrival: covers the uplink jitter (p99 ~1 ms), so late samples rarely wait a period
+LOCK_MARGIN_S = 0.0005  # after the latest arrival (the 0.5 % latest are already left out): a sample that misses the deadline waits a whole period
 LOCK_SLEW_S = 0.0001  # per tick: the period changes by at most 1 % while the phase moves
 LOCK_MIN_GAP = 0.4  # arrivals must leave this fraction of the period empty to lock at all
 LOCK_DEADBAND_S = 0.0002
