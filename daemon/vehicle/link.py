@@ -407,16 +407,18 @@ class Vehicle:
     def snapshot(self, now_mono: float | None = None, rc_available_timeout_s: float = 0.5) -> tm.Snapshot:
         now = time.monotonic() if now_mono is None else now_mono
         odom, t_odom = self.odom.get()
+        from_odometry = odom is not None
         if odom is None or now - t_odom > 0.5:
             lpn, t_lpn = self.lpn.get()
             if lpn is not None and t_lpn > t_odom:
-                odom, t_odom = lpn, t_lpn
+                odom, t_odom, from_odometry = lpn, t_lpn, False
         att, t_att = self.att.get()
         q = att[0] if att else None
         att_t_s = att[1] if att else math.nan
         # the newer of ATTITUDE_QUATERNION and ODOMETRY.q (the same EKF2 attitude; the former is
-        # off with connection.unused_streams_off)
-        if odom is not None and odom.q_ned_frd is not None and (q is None or t_odom >= t_att):
+        # off with connection.unused_streams_off). When the newer is an ODOMETRY whose q was not a
+        # rotation (decoded as None), the attitude is invalid now: an older sample does not stand in.
+        if from_odometry and (q is None or t_odom >= t_att):
             q, t_att, att_t_s = odom.q_ned_frd, t_odom, odom.t_s
         q = tm.unit_quaternion(q)  # None when not finite or not a rotation: attitude invalid
         hb, t_hb = self.heartbeat.get()

@@ -166,7 +166,10 @@ def huge_partial_and_many_clients(flying: Flying) -> None:
     socks = [_raw(flying.sock) for _ in range(3 * maxc)]
     try:
         for x in socks:
-            x.sendall(b'{"cmd": "status"}\n')
+            try:
+                x.sendall(b'{"cmd": "status"}\n')
+            except (BrokenPipeError, ConnectionResetError):
+                pass  # a client over the limit may be told so and closed before it writes
         replies = [json.loads(_read_lines(x, 1)[0]) for x in socks]
     finally:
         for x in socks:

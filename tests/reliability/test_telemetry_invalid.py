@@ -1,9 +1,8 @@
 """Non-finite or absurd telemetry from the vehicle is invalid input, never flown.
 
 The sim only sends valid values, so the values are corrupted at the vehicle boundary of a
-daemon flying the sim over real MAVLink: the attitude slot (``Vehicle.att``, written by the
-attitude_quaternion callback) and the odometry decoders (``daemon.vehicle.telemetry``) are
-wrapped so that what MAVSDK delivered arrives altered. PX4 (the sim) keeps its own valid
+daemon flying the sim over real MAVLink: the odometry decoders (``daemon.vehicle.telemetry``;
+the attitude is ODOMETRY.q) are wrapped so that what MAVSDK delivered arrives altered. PX4 (the sim) keeps its own valid
 estimate, so a failsafe hands the vehicle to a Hold/Land that works; the ground truth tells
 whether the daemon flew the bad values.
 
@@ -27,42 +26,35 @@ from tests.service.harness import daemon_with_sim
 pytestmark = pytest.mark.timeout(240)
 
 
-class CorruptLatest(tm.Latest):
-    """A ``Latest`` slot that alters every value put into it while ``on``."""
-
-    __slots__ = ("fn", "on")
-
-    def __init__(self, fn: Callable[[Any], Any]) -> None:
-        super().__init__()
-        self.fn = fn
-        self.on = False
-
-    def put(self, value: Any, t_mono: float | None = None) -> None:
-        super().put(self.fn(value) if self.on else value, t_mono)
+def _scaled_q(q: list[float]) -> list[float]:
+    return [c * 1.3 for c in q]  # same rotation, norm 1.3: not a unit quaternion
 
 
-def _scaled_q(v: Any) -> Any:
-    q, t = v
-    return (np.asarray(q) * 1.3, t)  # same rotation, norm 1.3: not a unit quaternion
+def _nan_q(q: list[float]) -> list[float]:
+    return [math.nan] * 4
 
 
-def _nan_q(v: Any) -> Any:
-    q, t = v
-    return (np.full(4, np.nan), t)
+async def _attitude_case(h: Any, name: str, fn: Callable[[list[float]], list[float]], monkeypatch: Any) -> str | None:
+    """The attitude comes from ODOMETRY.q (ATTITUDE_QUATERNION is switched off on the daemon's
+    link): corrupt the q field of every ODOMETRY MAVSDK delivers."""
+    orig = tm.decode_odometry
+    on = {"on": False, "n": 0}
 
+    def decode(fields: dict[str, Any]) -> tm.Odometry:
+        on["n"] += 1
+        if on["on"]:
+            fields = dict(fields, q=fn([float(c) for c in fields.get("q", [math.nan] * 4)]))
+        return orig(fields)
 
-async def _attitude_case(h: Any, name: str, fn: Callable[[Any], Any]) -> str | None:
-    slot = CorruptLatest(fn)
-    slot.put(*h.app.vehicle.att.get())
-    h.app.vehicle.att = slot
+    monkeypatch.setattr(tm, "decode_odometry", decode)
     tr0 = await now_sim(h)
     track = Track(p0=list(tr0["pos_ned"]))
-    slot.on = True
+    on["on"] = True
     tr = await until_truth(h, lambda t: t["mode"] != "OFFBOARD", 3.0, track)
     left = not h.app.sv.commanding
     reason = h.app.sv.last_failsafe.reason if h.app.sv.last_failsafe else None
-    slot.on = False
-    n_off = slot.count
+    on["on"] = False
+    n_off = on["n"]
     await braked(h, track)
     problem = None
     if tr is None or not left:
@@ -70,10 +62,14 @@ async def _attitude_case(h: Any, name: str, fn: Callable[[Any], Any]) -> str | N
                    f"ground truth moved {track.max_dev_m:.2f} m, modes {track.modes})")
     elif track.crashed:
         problem = f"{name}: crash"
+    elif reason != "attitude_invalid":
+        problem = f"{name}: failsafe {reason}, not attitude_invalid"
     print(f"telemetry {name}: daemon {h.app.sv.state.value} reason={reason} modes={track.modes} dev={track.max_dev_m:.2f} m")
     # clean samples again (a few of them, and a tick since) before engaging again
-    await h.until_state(lambda a: slot.count > n_off + 3 and a.last_snap is not None and a.last_snap.att_age_s < 0.2, 5.0)
+    await h.until_state(lambda a: on["n"] > n_off + 3 and a.last_snap is not None and a.last_snap.q_ned_frd is not None
+                        and a.last_snap.att_age_s < 0.2, 5.0)
     await h.sleep_sim(0.2)
+    monkeypatch.setattr(tm, "decode_odometry", orig)
     if h.app.sv.state != S.State.ENGAGED:
         await reengage(h)
     return problem
@@ -86,7 +82,7 @@ def test_nonfinite_and_absurd_telemetry_is_not_flown(monkeypatch):
         async with daemon_with_sim() as h:
             await hover(h)
             for name, fn in (("attitude quaternion norm 1.3", _scaled_q), ("attitude quaternion NaN", _nan_q)):
-                p = await _attitude_case(h, name, fn)
+                p = await _attitude_case(h, name, fn, monkeypatch)
                 if p:
                     problems.append(p)
 
