@@ -361,7 +361,7 @@ def parse_output(text: str) -> tuple[dict[float, dict[str, float]], dict[str, fl
             try:
                 figs[k] = float(v)
             except ValueError:
-                pass
+                pass  # a text value (e.g. soak_state_at_end=engaged): not a figure
         if name.startswith("runtime_baseline_") and name.endswith("hz"):
             per[-float(name[len("runtime_baseline_"):-2])] = figs
         elif name.startswith("runtime_") and name.endswith("hz"):

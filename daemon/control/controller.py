@@ -212,7 +212,7 @@ class PositionController:
         try:
             t.acc_z = float(state.acc_ned[2])
         except (TypeError, ValueError, IndexError, AttributeError):
-            pass
+            pass  # no acceleration in the state: the filtered velocity derivative stands in (NaN default)
 
         self._seed_arming_edge(armed)
         self._seed_estimator_reset(state, pos)

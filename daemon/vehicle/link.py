@@ -182,7 +182,7 @@ class Vehicle:
                 try:
                     await task
                 except (asyncio.CancelledError, Exception):
-                    pass
+                    pass  # closing: the task's own end (cancelled or failed) is not our error
         sdk, self._sdk = self._sdk, None
         self._off = self._act = self._tel = self._par = self._md = None
         self._param_pool.stop()

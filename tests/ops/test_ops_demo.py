@@ -40,7 +40,7 @@ def _children(pid: int) -> set[int]:
                     if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
                         out.add(int(d))
             except (OSError, ValueError, IndexError):
-                pass
+                pass  # the process exited between listdir and open: not a child any more
     return out
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 
@@ -38,6 +39,18 @@ def _interval_requests(px4: FakePx4, msg_id: int) -> list[float]:
 
 def run(coro):
     return asyncio.run(coro)
+
+
+@contextlib.asynccontextmanager
+async def _started(port: int, **link_kw):
+    """A started Vehicle on the fake's port (closed on the way out), once it is connected."""
+    v = Vehicle(LinkConfig(url=f"udpin://127.0.0.1:{port}", rate_hz=50.0, system_timeout_s=2.0, command_timeout_s=1.0, **link_kw))
+    await v.start()
+    try:
+        assert await _until(lambda: v.connected)
+        yield v
+    finally:
+        await v.close()
 
 
 def test_connect_telemetry_rates_and_reconnect():
@@ -190,11 +203,8 @@ def test_unused_streams_off_and_attitude_from_odometry():
 
     async def main():
         with FakePx4(port, armed=True, custom_mode=OFFBOARD, odom_hz=50.0) as px4:
-            v = Vehicle(LinkConfig(url=f"udpin://127.0.0.1:{port}", rate_hz=50.0, system_timeout_s=2.0, command_timeout_s=1.0,
-                                   unused_streams_off=True))
-            await v.start()
-            try:
-                assert await _until(lambda: v.connected and v.snapshot().odom is not None)
+            async with _started(port, unused_streams_off=True) as v:
+                assert await _until(lambda: v.snapshot().odom is not None)
                 # every stream nothing reads is switched off (-1); ODOMETRY at the control rate
                 for msg_id in (30, 31, 33, 105, 141, 74, 83, 24, 32):  # 32 LOCAL_POSITION_NED once ODOMETRY flows
                     assert await _until(lambda msg_id=msg_id: _interval_requests(px4, msg_id)), msg_id
@@ -206,8 +216,6 @@ def test_unused_streams_off_and_attitude_from_odometry():
                 s = v.snapshot()
                 assert s.att_age_s < 0.2 and s.att_age_s == pytest.approx(s.odom_age_s)
                 assert np.allclose(s.q_ned_frd, (1.0, 0.0, 0.0, 0.0))
-            finally:
-                await v.close()
 
     run(main())
 
@@ -217,10 +225,7 @@ def test_link_round_trip_from_timesync():
 
     async def main():
         with FakePx4(port, armed=True, custom_mode=OFFBOARD) as px4:
-            v = Vehicle(LinkConfig(url=f"udpin://127.0.0.1:{port}", rate_hz=50.0, system_timeout_s=2.0, command_timeout_s=1.0))
-            await v.start()
-            try:
-                assert await _until(lambda: v.connected)
+            async with _started(port) as v:
                 assert await _until(lambda: len(v.rtts) >= 3)
                 fast = v.snapshot().link_rtt_s
                 assert 0.0 < fast < 0.1
@@ -231,7 +236,5 @@ def test_link_round_trip_from_timesync():
                 px4.timesync_delay_s = 0.0
                 px4.answer_timesync = False
                 assert await _until(lambda: math.isnan(v.snapshot().link_rtt_s), timeout_s=6.0)
-            finally:
-                await v.close()
 
     run(main())
