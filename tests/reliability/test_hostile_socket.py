@@ -237,6 +237,13 @@ def _fake_vehicle() -> types.SimpleNamespace:
     return types.SimpleNamespace(mavlink_url=f"udpin://127.0.0.1:{free_udp_port()}")  # nobody there
 
 
+def _served(d) -> bool:
+    try:
+        return bool(d.ctl("status").get("ok"))
+    except (OSError, ValueError):
+        return False
+
+
 def test_memory_bounded_under_hostile_clients(tmp_path):
     with daemon_process(_fake_vehicle(), tmp=str(tmp_path)) as d:
         d.wait_ready(lambda s: s["state"] == "disconnected")
@@ -252,6 +259,11 @@ def test_memory_bounded_under_hostile_clients(tmp_path):
             for s in socks:
                 s.close()
             flood.close()
+            # the daemon reaps the closed clients on its next loop turns; until then a new client
+            # may be told "too many clients" (that is the limit working, not this test's subject)
+            end = time.monotonic() + 10.0
+            while not _served(d) and time.monotonic() < end:
+                time.sleep(0.05)
             s = _raw(d.sock)
             s.sendall(b'{"cmd": "nope"}\n' * 5000)
             assert len(_read_lines(s, 5000)) == 5000
