@@ -66,13 +66,24 @@ class OffboarddDriver:
         self.streaming = True
 
     def req(self, cmd: str, **kw: Any) -> dict[str, Any]:
-        if self.s is None:  # one persistent connection, opened once the socket exists
-            self.s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            self.s.settimeout(10.0)
-            self.s.connect(self.d.sock)
-            self.f = self.s.makefile("rb")
-        self.s.sendall((json.dumps({"cmd": cmd, **kw}) + "\n").encode())
-        rep = json.loads(self.f.readline())
+        line = b""
+        for attempt in range(2):
+            if self.s is None:  # one persistent connection, opened once the socket exists
+                self.s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                self.s.settimeout(10.0)
+                self.s.connect(self.d.sock)
+                self.f = self.s.makefile("rb")
+            try:
+                self.s.sendall((json.dumps({"cmd": cmd, **kw}) + "\n").encode())
+                line = self.f.readline()
+            except OSError:
+                line = b""
+            if line:
+                break
+            # the daemon drops a client idle for 10 s (e.g. while the bench waits for the climb)
+            self.close()
+            self.s = None
+        rep = json.loads(line)
         if rep.get("ok"):
             self.last = rep["state"]
         return rep
@@ -261,7 +272,7 @@ class Flight:
         return [r for r in self.rows if r["tag"] == tag]
 
 
-def programme(sim: Any, drv: Any, quick: bool) -> tuple[Flight, dict[str, float]]:
+def programme(sim: Any, drv: Any, quick: bool, wind: bool = True) -> tuple[Flight, dict[str, float]]:
     c = sim.control
     ground_d = c.truth()["pos_ned"][2]
     drv.takeoff()
@@ -290,11 +301,12 @@ def programme(sim: Any, drv: Any, quick: bool) -> tuple[Flight, dict[str, float]
         if "wind_on" not in extra:
             extra["wind_on"] = 1.0
             c.inject("wind", n=5.0, e=0.0, d=0.0, gust=2.0)
-    fl.fly("wind_settle", 6.0 if quick else 10.0, still(p0), wind_on)
-    fl.fly("wind", 10.0 if quick else 20.0, still(p0))
-    c.inject("wind", n=0.0, e=0.0, d=0.0, gust=0.0)
-    extra["gust_left_m_s"] = norm(c.request("bench_calm")["gust_was"], (0.0, 0.0, 0.0))  # sim bug work-around
-    fl.fly("calm", 12.0, still(p0))  # the wind integrators unwind before the payload
+    if wind:  # (SIH on real PX4 has no wind model)
+        fl.fly("wind_settle", 6.0 if quick else 10.0, still(p0), wind_on)
+        fl.fly("wind", 10.0 if quick else 20.0, still(p0))
+        c.inject("wind", n=0.0, e=0.0, d=0.0, gust=0.0)
+        extra["gust_left_m_s"] = norm(c.request("bench_calm")["gust_was"], (0.0, 0.0, 0.0))  # sim bug work-around
+        fl.fly("calm", 12.0, still(p0))  # the wind integrators unwind before the payload
 
     def payload(t: float, f: Flight) -> None:
         if "payload_t" not in extra and t >= 1.0:
@@ -355,6 +367,12 @@ def metrics(fl: Flight, extra: dict[str, float]) -> dict[str, float]:
             e = [norm(r[src], r["sp"]) for r in fl.seg(tag) if r["t"] >= skip]
             m[f"{tag}_rms_m{sfx}"] = rms(e)
             m[f"{tag}_max_m{sfx}"] = max(e) if e else math.nan
+        # horizontal and vertical apart: against the truth the vertical is mostly the estimator's
+        # own height error (GNSS height), which no controller flying on the estimate can remove
+        for tag, skip in (("hover", 0.0), ("circle", 4.0), ("eight", 4.0)):
+            seg = [r for r in fl.seg(tag) if r["t"] >= skip]
+            m[f"{tag}_h_rms_m{sfx}"] = rms([norm(r[src][:2], r["sp"][:2]) for r in seg])
+            m[f"{tag}_v_rms_m{sfx}"] = rms([float(r[src][2]) - float(r["sp"][2]) for r in seg])
         sh = fl.seg("step_h")
         if sh:
             start_n = fl.seg("hover")[-1][src][0] if fl.seg("hover") else sh[0][src][0]
@@ -548,6 +566,275 @@ def docs_section(results: dict[str, dict[str, dict[str, list[float]]]], cmd: str
     return "\n".join(lines)
 
 
+# ------------------------------------------------------------------ real PX4 SITL (--vehicle px4)
+PX4_PROFILE = "sitl_sih_quadx"
+PX4_SCEN = {k: v for k, v in SCEN.items() if k != "wind"}
+
+
+class OffboarddPx4Driver(OffboarddDriver):
+    """offboardd flying real PX4: its estimate is the position in its reply to each request."""
+
+    def __init__(self, veh: Any, d: Any) -> None:
+        super().__init__(veh, d)
+        veh.control.estimate_fn = self.estimate
+
+    def estimate(self) -> Vec:
+        p = self.last.get("position_ned")
+        return (float(p[0]), float(p[1]), float(p[2])) if p else (math.nan, math.nan, math.nan)
+
+    def takeoff(self) -> None:
+        self.d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN"
+                          and s.get("position_ned") is not None, 90.0)
+        self.req("status")
+        self.sim.control.home_ned = self.estimate()  # the estimate on the ground: altitudes relative to it
+        super().takeoff()
+
+    def send(self, pos: Vec, vel: Vec, acc: Vec) -> None:
+        if self.streaming:
+            super().send(pos, vel, acc)
+        else:
+            self.req("status")  # keeps the estimate coming after the trajectory stops
+
+    def trigger_failsafe(self) -> None:
+        # the commanding program stops (the same event as for the baseline): the follow setpoint
+        # expires after failsafe.setpoint_ttl_s and the daemon hands the vehicle to PX4's Hold
+        self.streaming = False
+
+
+def fly_one_px4(controller: str, quick: bool, rate_hz: float) -> tuple[Flight, dict[str, float]]:
+    from bench.fq_px4 import Px4BaselineDriver, Px4Vehicle
+
+    with Px4Vehicle() as veh:
+        if controller == "offboardd":
+            with B.daemon_proc(veh, B.daemon_config(rate_hz, PX4_PROFILE, DAEMON_EXTRA)) as d:
+                drv = OffboarddPx4Driver(veh, d)
+                try:
+                    fl, extra = programme(veh, drv, quick, wind=False)
+                except Exception:
+                    tail = [ln for ln in open(d.log_path, errors="replace").read().splitlines() if '"command":"follow"' not in ln and "setpoint_source" not in ln]
+                    print("daemon log tail:\n" + "\n".join(tail[-25:]), flush=True)
+                    raise
+                finally:
+                    drv.close()
+                    B.stop_daemon(d)
+        else:
+            drv2 = Px4BaselineDriver(veh)
+            try:
+                t_end = time.monotonic() + 30.0
+                while not all(math.isfinite(v) for v in drv2.est) and time.monotonic() < t_end:
+                    time.sleep(0.05)
+                veh.control.home_ned = drv2.est
+                fl, extra = programme(veh, drv2, quick, wind=False)
+            finally:
+                drv2.close()
+        extra["instance"] = float(veh.instance)
+    return fl, extra
+
+
+def med(v: list[float]) -> float:
+    v = sorted(x for x in v if math.isfinite(x))
+    if not v:
+        return math.nan
+    n = len(v)
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+
+
+def spread(v: list[float]) -> str:
+    f = [x for x in v if math.isfinite(x)]
+    return f"{B.fmt(min(f), 2)}..{B.fmt(max(f), 2)}" if f else "nan"
+
+
+PX4_ROWS = [("hover_h_rms_m", "hover horizontal RMS (m)"), ("hover_v_rms_m", "hover vertical RMS (m)"),
+            ("hover_rms_m", "hover 3-D RMS (m)"),
+            ("step_h_rise_s", "5 m step rise 10-90 % (s)"), ("step_h_overshoot_pct", "5 m step overshoot (%)"),
+            ("step_h_settle_s", "5 m step 2 % settling (s)"),
+            ("step_v_rise_s", "3 m climb rise 10-90 % (s)"), ("step_v_overshoot_pct", "3 m climb overshoot (%)"),
+            ("circle_h_rms_m", "circle horizontal RMS (m)"), ("circle_rms_m", "circle 3-D RMS (m)"), ("circle_max_m", "circle 3-D max (m)"),
+            ("eight_h_rms_m", "eight horizontal RMS (m)"), ("eight_rms_m", "eight 3-D RMS (m)"), ("eight_max_m", "eight 3-D max (m)"),
+            ("payload_dip_m", "payload altitude dip (m)"), ("payload_recovery_s", "payload recovery (s)"),
+            ("failsafe_max_dev_m", "failsafe max deviation (m)"), ("failsafe_end_dev_m", "failsafe final offset (m)")]
+
+# (figure, source suffix, kind, bound): ratio offboardd/px4 <= bound, or for "abs" the value itself
+PX4_GOALS = [("circle_h_rms_m", "", "ratio", 0.4), ("circle_rms_m", "", "ratio", 0.4),
+             ("eight_h_rms_m", "", "ratio", 0.4), ("eight_rms_m", "", "ratio", 0.4),
+             ("step_h_overshoot_pct", "", "ratio", 1.0), ("step_h_rise_s", "", "ratio", 1.0),
+             ("step_v_overshoot_pct", "_est", "le", 0.0), ("step_v_rise_s", "_est", "ratio", 1.0),
+             ("hover_h_rms_m", "", "ratio", 0.5), ("hover_v_rms_m", "_est", "ratio", 1.0),
+             ("payload_hte_err_rel", "", "abs", 0.03), ("payload_dip_m", "", "ratio", 1.0)]
+
+
+def px4_goal_lines(per: dict[str, dict[str, list[float]]]) -> list[str]:
+    lines = ["| goal | offboardd | px4 | ratio | bound | met |", "|---|---|---|---|---|---|"]
+    for key, sfx, kind, bound in PX4_GOALS:
+        a, b = med(per["offboardd"].get(key + sfx, [])), med(per["px4"].get(key + sfx, []))
+        src = "estimate" if sfx else "truth"
+        if kind == "abs":
+            ok = a <= bound
+            lines.append(f"| {key} ({src}) | {B.fmt(a)} | {B.fmt(b)} | | <= {bound} | {'yes' if ok else '**no**'} |")
+        elif kind == "le":  # overshoot: offboardd's <= px4's (ratio undefined when px4's is 0)
+            ok = a <= b + 1e-9
+            lines.append(f"| {key} ({src}) | {B.fmt(a)} | {B.fmt(b)} | {B.fmt(ratio(a, b), 2)} | <= px4 | {'yes' if ok else '**no**'} |")
+        else:
+            r = ratio(a, b)
+            ok = r <= bound
+            lines.append(f"| {key} ({src}) | {B.fmt(a)} | {B.fmt(b)} | {B.fmt(r, 2)} | <= {bound} | {'yes' if ok else '**no**'} |")
+    return lines
+
+
+def px4_docs_section(per: dict[str, dict[str, list[float]]], cmd: str, loads: list[str], figs: list[str], runs: int) -> str:
+    lines = ["## Flight quality on real PX4 SITL (bench/flight_quality.py --vehicle px4)", "", f"Command: `{cmd}`", "",
+             B.machine_md({"PX4": "PX4 SITL SIH quadrotor X (../shared/px4-sitl, main 752ecd3), COM_OBL_RC_ACT=5, "
+                                  "default parameters otherwise",
+                           "load average at the start of each flight (1/5/15 min)": "; ".join(loads)}), "",
+             f"{runs} runs per controller, the two controllers flown side by side on two PX4 instances in each round. "
+             "offboardd = `offboardd run` (profile sitl_sih_quadx) flying attitude + thrust, the trajectory streamed as "
+             "`follow` (position + velocity + acceleration, 50 Hz); px4 = PX4's own mc_pos_control fed the same trajectory "
+             "as SET_POSITION_TARGET_LOCAL_NED (position + velocity + acceleration) in OFFBOARD. Truth = SIH ground truth "
+             "(HIL_STATE_QUATERNION, PX4's map projection about the take-off point), time = PX4's simulation time; "
+             "est = against the controller's own estimate (offboardd: the position the daemon reports; px4: "
+             "LOCAL_POSITION_NED). Median [min..max] over the runs; ratio = median offboardd / median px4. "
+             "SIH has no wind model, so no wind scenario here.", "",
+             "| figure | offboardd | px4 | ratio | offboardd (est) | px4 (est) | ratio (est) |", "|---|---|---|---|---|---|---|"]
+    for key, label in PX4_ROWS:
+        oa, pa = per["offboardd"].get(key, []), per["px4"].get(key, [])
+        oe, pe = per["offboardd"].get(key + "_est", []), per["px4"].get(key + "_est", [])
+        lines.append(f"| {label} | {B.fmt(med(oa))} [{spread(oa)}] | {B.fmt(med(pa))} [{spread(pa)}] | {B.fmt(ratio(med(oa), med(pa)), 2)} "
+                     f"| {B.fmt(med(oe))} [{spread(oe)}] | {B.fmt(med(pe))} [{spread(pe)}] | {B.fmt(ratio(med(oe), med(pe)), 2)} |")
+    for key, label in (("payload_hte_err_rel", "payload hover-thrust estimate error 5 s after (fraction of true)"),
+                       ("failsafe_hold_after_s", "failsafe: Hold seen after (s, 1 Hz heartbeat)"), ("crashed", "crashes")):
+        oa, pa = per["offboardd"].get(key, []), per["px4"].get(key, [])
+        lines.append(f"| {label} | {B.fmt(med(oa))} [{spread(oa)}] | {B.fmt(med(pa))} [{spread(pa)}] | | | | |")
+    lines += ["", "Goals (issue 13), medians:", ""] + px4_goal_lines(per)
+    lines += ["", "Figures (first run): " + ", ".join(f"[{os.path.basename(p)}](bench/{os.path.basename(p)})" for p in figs), ""]
+    return "\n".join(lines)
+
+
+def main_px4(args: argparse.Namespace) -> int:
+    import glob
+
+    per: dict[str, dict[str, list[float]]] = {"offboardd": {}, "px4": {}}
+    loads: list[str] = []
+    first: dict[str, Flight] = {}
+    results: dict[tuple[int, str], tuple[Flight, dict[str, float], str]] = {}
+    if args.from_raw:
+        for path in sorted(glob.glob(os.path.join(args.from_raw, "px4_r*_*.json"))):
+            run, ctrl = os.path.basename(path)[len("px4_r"):-len(".json")].split("_", 1)
+            raw = json.load(open(path))
+            fl = Flight(None, None)
+            fl.rows, fl.marks = raw["rows"], raw["marks"]
+            results[(int(run), ctrl)] = (fl, raw["extra"], raw.get("load", "?"))
+        runs = len({k[0] for k in results})
+    else:
+        runs = args.runs
+
+        def one(run: int, ctrl: str) -> None:
+            load = f"r{run}/{ctrl} {B.loadavg()}"
+            err = None
+            for attempt in range(2):  # a PX4 that fails to come up is retried once, never a bad flight
+                try:
+                    fl, extra = fly_one_px4(ctrl, args.quick, args.rate)
+                    results[(run, ctrl)] = (fl, extra, load)
+                    if args.raw:
+                        os.makedirs(args.raw, exist_ok=True)
+                        with open(os.path.join(args.raw, f"px4_r{run}_{ctrl}.json"), "w") as f:
+                            json.dump({"rows": fl.rows, "marks": fl.marks, "extra": extra, "load": load, "quick": args.quick}, f)
+                    return
+                except Exception as e:  # noqa: BLE001 -- reported, the other flights go on
+                    err = e
+                    print(f"flight r{run} {ctrl} attempt {attempt} failed: {e!r}"[:2000], flush=True)
+            print(f"flight r{run} {ctrl} FAILED: {err!r}"[:300], flush=True)
+
+        for run in range(runs):
+            order = ("offboardd", "px4") if run % 2 == 0 else ("px4", "offboardd")
+            if args.parallel >= 2:
+                th = [threading.Thread(target=one, args=(run, c)) for c in order]
+                for t in th:
+                    t.start()
+                    time.sleep(3.0)  # stagger the boots
+                for t in th:
+                    t.join()
+            else:
+                for c in order:
+                    one(run, c)
+    for (run, ctrl), (fl, extra, load) in sorted(results.items()):
+        m = metrics(fl, extra)
+        ht = extra.get("hte_true", math.nan)
+        m["payload_hte_err_rel"] = m["payload_hover_thrust_err"] / ht if ht and math.isfinite(ht) else math.nan
+        loads.append(load)
+        for k, v in m.items():
+            per[ctrl].setdefault(k, []).append(v)
+        if ctrl not in first:
+            first[ctrl] = fl
+        print(B.kv_line(f"flight_px4_r{run}_{ctrl}", m), flush=True)
+    figs: list[str] = []
+    if args.write_docs and first:
+        figs = plot_px4(first)
+        cmd = (".venv/bin/python bench/flight_quality.py " + " ".join(sys.argv[1:])).strip()
+        B.write_section("flight_quality_px4", px4_docs_section(per, cmd, loads, figs, runs))
+    final: dict[str, Any] = {}
+    for key in ("circle_h_rms_m", "eight_h_rms_m", "hover_h_rms_m", "step_h_overshoot_pct", "step_h_rise_s", "payload_dip_m"):
+        a, b = med(per["offboardd"].get(key, [])), med(per["px4"].get(key, []))
+        final[f"{key}_offboardd"], final[f"{key}_px4"], final[f"{key}_ratio"] = a, b, ratio(a, b)
+    final["runs"] = runs
+    final["load"] = B.loadavg().split()[0]
+    print(B.kv_line("flight_quality_px4", final))
+    return 0
+
+
+def plot_px4(flights: dict[str, Flight]) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(B.FIG_DIR, exist_ok=True)
+    paths = []
+    colors = {"offboardd": "tab:blue", "px4": "tab:orange"}
+    for tag, title in PX4_SCEN.items():
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+        ref_drawn = False
+        for name, fl in flights.items():
+            rows = fl.seg(tag)
+            if not rows:
+                continue
+            t = [r["t"] for r in rows]
+            if tag in ("circle", "eight"):
+                ax1.plot([r["pos"][1] for r in rows], [r["pos"][0] for r in rows], color=colors[name], label=f"{name} (truth)")
+                if not ref_drawn:
+                    ax1.plot([r["sp"][1] for r in rows], [r["sp"][0] for r in rows], "k--", lw=0.8, label="reference")
+                ax1.set_xlabel("east (m)")
+                ax1.set_ylabel("north (m)")
+                ax1.set_aspect("equal", "datalim")
+            elif tag in ("step_h", "step_v", "payload"):
+                axis = 0 if tag == "step_h" else 2
+                sgn = -1.0 if axis == 2 else 1.0
+                ax1.plot(t, [sgn * r["pos"][axis] for r in rows], color=colors[name], label=f"{name} (truth)")
+                ax1.plot(t, [sgn * r["est"][axis] for r in rows], color=colors[name], alpha=0.4, lw=0.8, label=f"{name} (estimate)")
+                if not ref_drawn:
+                    ax1.plot(t, [sgn * r["sp"][axis] for r in rows], "k--", lw=0.8, label="reference")
+                ax1.set_xlabel("t (s, PX4 sim time)")
+                ax1.set_ylabel("north (m)" if axis == 0 else "altitude -D (m)")
+            else:
+                ax1.plot([r["pos"][1] - r["sp"][1] for r in rows], [r["pos"][0] - r["sp"][0] for r in rows], color=colors[name], label=f"{name} (truth)")
+                ax1.set_xlabel("east error (m)")
+                ax1.set_ylabel("north error (m)")
+                ax1.set_aspect("equal", "datalim")
+            ref_drawn = True
+            ax2.plot(t, [norm(r["pos"], r["sp"]) for r in rows], color=colors[name], label=f"{name} vs truth")
+            ax2.plot(t, [norm(r["est"], r["sp"]) for r in rows], color=colors[name], alpha=0.4, lw=0.8, label=f"{name} vs estimate")
+        ax2.set_xlabel("t (s, PX4 sim time)")
+        ax2.set_ylabel("|position - reference| (m)")
+        ax1.legend(fontsize=7)
+        ax2.legend(fontsize=7)
+        fig.suptitle(f"{title}: real PX4 SITL (SIH), ground truth: offboardd vs PX4's own position controller")
+        fig.tight_layout()
+        path = os.path.join(B.FIG_DIR, f"px4_{tag}.png")
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="one seed, shorter hover/wind, one lap (sihsim_quadx and x500)")
@@ -557,7 +844,13 @@ def main() -> int:
     ap.add_argument("--raw", metavar="DIR", help="also write every flight's samples as JSON into DIR")
     ap.add_argument("--from-raw", metavar="DIR", help="fly nothing: recompute figures, plots and docs from a --raw DIR")
     ap.add_argument("--write-docs", action="store_true", help="replace the flight-quality section of docs/BENCHMARKS.md and the PNGs")
+    ap.add_argument("--vehicle", choices=("sim", "px4"), default="sim",
+                    help="sim: the built-in simulator (both models); px4: real PX4 SITL (SIH quadrotor, ../shared/px4-sitl)")
+    ap.add_argument("--runs", type=int, default=3, help="--vehicle px4: runs per controller")
+    ap.add_argument("--parallel", type=int, default=2, choices=(1, 2), help="--vehicle px4: PX4 instances at once (at most 2)")
     args = ap.parse_args()
+    if args.vehicle == "px4":
+        return main_px4(args)
     models = [m for m in args.models.split(",") if m]
     for m in models:
         if m not in PROFILE:
