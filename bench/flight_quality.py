@@ -568,6 +568,12 @@ def docs_section(results: dict[str, dict[str, dict[str, list[float]]]], cmd: str
 
 # ------------------------------------------------------------------ real PX4 SITL (--vehicle px4)
 PX4_PROFILE = "sitl_sih_quadx"
+# The shared 2-core host runs at load 5-20 while other work goes on: the daemon's stall watchdog
+# (0.25 s) and stale-position check (0.3 s) then hand over to Hold mid-programme. This bench
+# measures tracking, so they are widened (every trip is still logged); the follow TTL stays at
+# 1.0 s, which is the failsafe event measured (the same as PX4's COM_OF_LOSS_T for the baseline).
+PX4_DAEMON_EXTRA = DAEMON_EXTRA + "  loop_stall_s: 1.0\n  position_stale_s: 1.0\n"
+_LIVE: list[Any] = []  # PX4 instances running, closed on SIGTERM too
 PX4_SCEN = {k: v for k, v in SCEN.items() if k != "wind"}
 
 
@@ -601,12 +607,18 @@ class OffboarddPx4Driver(OffboarddDriver):
         self.streaming = False
 
 
-def fly_one_px4(controller: str, quick: bool, rate_hz: float) -> tuple[Flight, dict[str, float]]:
+def fly_one_px4(controller: str, quick: bool, rate_hz: float, profile_set: dict[str, str] | None = None) -> tuple[Flight, dict[str, float]]:
     from bench.fq_px4 import Px4BaselineDriver, Px4Vehicle
 
     with Px4Vehicle() as veh:
+        _LIVE.append(veh)
         if controller == "offboardd":
-            with B.daemon_proc(veh, B.daemon_config(rate_hz, PX4_PROFILE, DAEMON_EXTRA)) as d:
+            cfg = B.daemon_config(rate_hz, PX4_PROFILE, PX4_DAEMON_EXTRA)
+            if profile_set:  # the bench's own profile: sitl_sih_quadx with these changes
+                cfg = B.daemon_config(rate_hz, "bench", PX4_DAEMON_EXTRA) + "profiles:\n  bench:\n    extends: sitl_sih_quadx\n" + "".join(
+                    f"    {k}: {v}\n" for k, v in profile_set.items())
+            with B.daemon_proc(veh, cfg) as d:
+                _LIVE.append(d)
                 drv = OffboarddPx4Driver(veh, d)
                 try:
                     fl, extra = programme(veh, drv, quick, wind=False)
@@ -617,6 +629,7 @@ def fly_one_px4(controller: str, quick: bool, rate_hz: float) -> tuple[Flight, d
                 finally:
                     drv.close()
                     B.stop_daemon(d)
+                    _LIVE.remove(d)
         else:
             drv2 = Px4BaselineDriver(veh)
             try:
@@ -628,6 +641,7 @@ def fly_one_px4(controller: str, quick: bool, rate_hz: float) -> tuple[Flight, d
             finally:
                 drv2.close()
         extra["instance"] = float(veh.instance)
+        _LIVE.remove(veh)
     return fl, extra
 
 
@@ -712,6 +726,15 @@ def px4_docs_section(per: dict[str, dict[str, list[float]]], cmd: str, loads: li
 def main_px4(args: argparse.Namespace) -> int:
     import glob
 
+    import signal
+
+    def _term(*_a: Any) -> None:  # SIGTERM: stop every PX4 we started, then exit
+        for v in list(_LIVE):
+            with contextlib.suppress(Exception):
+                v.px4.close() if hasattr(v, "px4") else v.kill()
+        os._exit(143)
+    signal.signal(signal.SIGTERM, _term)
+    profile_set = dict(kv.split("=", 1) for kv in args.profile_set.split(",") if kv) if args.profile_set else None
     per: dict[str, dict[str, list[float]]] = {"offboardd": {}, "px4": {}}
     loads: list[str] = []
     first: dict[str, Flight] = {}
@@ -732,7 +755,7 @@ def main_px4(args: argparse.Namespace) -> int:
             err = None
             for attempt in range(2):  # a PX4 that fails to come up is retried once, never a bad flight
                 try:
-                    fl, extra = fly_one_px4(ctrl, args.quick, args.rate)
+                    fl, extra = fly_one_px4(ctrl, args.quick, args.rate, profile_set)
                     results[(run, ctrl)] = (fl, extra, load)
                     if args.raw:
                         os.makedirs(args.raw, exist_ok=True)
@@ -747,7 +770,7 @@ def main_px4(args: argparse.Namespace) -> int:
         for run in range(runs):
             order = ("offboardd", "px4") if run % 2 == 0 else ("px4", "offboardd")
             if args.parallel >= 2:
-                th = [threading.Thread(target=one, args=(run, c)) for c in order]
+                th = [threading.Thread(target=one, args=(run, c), daemon=True) for c in order]
                 for t in th:
                     t.start()
                     time.sleep(3.0)  # stagger the boots
@@ -770,7 +793,7 @@ def main_px4(args: argparse.Namespace) -> int:
     if args.write_docs and first:
         figs = plot_px4(first)
         cmd = (".venv/bin/python bench/flight_quality.py " + " ".join(sys.argv[1:])).strip()
-        B.write_section("flight_quality_px4", px4_docs_section(per, cmd, loads, figs, runs))
+        B.write_section(args.section, px4_docs_section(per, cmd, loads, figs, runs))
     final: dict[str, Any] = {}
     for key in ("circle_h_rms_m", "eight_h_rms_m", "hover_h_rms_m", "step_h_overshoot_pct", "step_h_rise_s", "payload_dip_m"):
         a, b = med(per["offboardd"].get(key, [])), med(per["px4"].get(key, []))
@@ -848,6 +871,9 @@ def main() -> int:
                     help="sim: the built-in simulator (both models); px4: real PX4 SITL (SIH quadrotor, ../shared/px4-sitl)")
     ap.add_argument("--runs", type=int, default=3, help="--vehicle px4: runs per controller")
     ap.add_argument("--parallel", type=int, default=2, choices=(1, 2), help="--vehicle px4: PX4 instances at once (at most 2)")
+    ap.add_argument("--profile-set", default="", metavar="NAME=V,...",
+                    help="--vehicle px4: fly offboardd with sitl_sih_quadx changed by these parameters (e.g. OFB_SHAPE_AUTO=0)")
+    ap.add_argument("--section", default="flight_quality_px4", help="--vehicle px4: docs/BENCHMARKS.md section to write")
     args = ap.parse_args()
     if args.vehicle == "px4":
         return main_px4(args)

@@ -77,7 +77,7 @@ class Px4Control:
             self.px4.param_set("SIH_MASS", round(self.mass_kg, 4))
             return {}
         if what == "bench_hover":
-            return {"true_hover_thrust": self.mass_kg * G / (4 * SIH_T_MAX_N), "px4_hte": px4_hover_thrust_estimate(self.px4)}
+            return {"true_hover_thrust": self.mass_kg * G / (4 * SIH_T_MAX_N)}
         raise NotImplementedError(f"px4: no {what!r}")
 
 
@@ -129,6 +129,9 @@ class Px4BaselineDriver:
             raise RuntimeError("px4 baseline: no HEARTBEAT from PX4")
         self._rx = threading.Thread(target=self._drain, daemon=True, name="px4baseline-rx")
         self._rx.start()
+        self._hte = math.nan
+        self._hte_th = threading.Thread(target=self._poll_hte, daemon=True, name="px4baseline-hte")
+        self._hte_th.start()
         veh.control.estimate_fn = lambda: self.est
 
     def _drain(self) -> None:
@@ -188,8 +191,16 @@ class Px4BaselineDriver:
             self.m.mav.set_position_target_local_ned_send(0, self.sysid, 1, 1, mask, pos[0], pos[1], pos[2], vel[0], vel[1],
                                                           vel[2], acc[0], acc[1], acc[2], self.yaw, 0.0)
 
+    def _poll_hte(self) -> None:
+        # PX4's shell answers in 0.1-2 s on a loaded host: never in the setpoint loop's way
+        while not self._stop.wait(0.5):
+            v = px4_hover_thrust_estimate(self.veh.px4)
+            if math.isfinite(v):
+                self._hte = v
+
     def hover_thrust_estimate(self) -> float:
-        return px4_hover_thrust_estimate(self.veh.px4)
+        """PX4's latest hover-thrust estimate (polled every 0.5 s in the background)."""
+        return self._hte
 
     def trigger_failsafe(self) -> None:
         self.streaming = False  # the companion stops: PX4's offboard loss (COM_OF_LOSS_T) -> Hold
@@ -197,5 +208,6 @@ class Px4BaselineDriver:
     def close(self) -> None:
         self._stop.set()
         self._rx.join(1.0)
+        self._hte_th.join(5.0)
         with contextlib.suppress(Exception):
             self.m.close()
