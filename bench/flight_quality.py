@@ -51,6 +51,7 @@ SIM_PARAMS = {"COM_OBL_RC_ACT": 5}
 TAKEOFF_ALT_M = 2.5
 SEND_HZ = 50.0
 DAEMON_EXTRA = "failsafe:\n  tracking_error_max_m: 50.0\n"  # a 5 m step is a step, not a fault
+TOLERANT = False  # --tolerant: the widened watchdogs of --vehicle px4 for the sim too (comparable)
 Vec = tuple[float, float, float]
 
 
@@ -410,9 +411,10 @@ def metrics(fl: Flight, extra: dict[str, float]) -> dict[str, float]:
 
 # ------------------------------------------------------------------ one vehicle
 def fly_one(controller: str, model: str, seed: int, quick: bool, rate_hz: float) -> tuple[Flight, dict[str, float]]:
-    with start_simtap(model=model, seed=seed, params=SIM_PARAMS) as sim:
+    with start_simtap(model=model, seed=seed, params=dict(SIM_PARAMS, COM_OF_LOSS_T=2.0) if TOLERANT else SIM_PARAMS) as sim:
         if controller == "offboardd":
-            with B.daemon_proc(sim, B.daemon_config(rate_hz, PROFILE[model], DAEMON_EXTRA)) as d:
+            extra_cfg = TOLERANT_EXTRA if TOLERANT else DAEMON_EXTRA
+            with B.daemon_proc(sim, B.daemon_config(rate_hz, PROFILE[model], extra_cfg)) as d:
                 drv = OffboarddDriver(sim, d)
                 try:
                     fl, extra = programme(sim, drv, quick)
@@ -572,8 +574,10 @@ PX4_PROFILE = "sitl_sih_quadx"
 # (0.25 s) and stale-position check (0.3 s) then hand over to Hold mid-programme. This bench
 # measures tracking, so they are widened (every trip is still logged); the follow TTL stays at
 # 1.0 s, which is the failsafe event measured (the same as PX4's COM_OF_LOSS_T for the baseline).
-PX4_DAEMON_EXTRA = DAEMON_EXTRA + "  loop_stall_s: 1.0\n  position_stale_s: 1.0\n"
+TOLERANT_EXTRA = DAEMON_EXTRA + "  loop_stall_s: 1.0\n  position_stale_s: 1.0\n  setpoint_ttl_s: 2.0\n"
+PX4_DAEMON_EXTRA = TOLERANT_EXTRA
 _LIVE: list[Any] = []  # PX4 instances running, closed on SIGTERM too
+_LIVE_CHILDREN: list[Any] = []  # --parallel 2: the per-flight processes
 PX4_SCEN = {k: v for k, v in SCEN.items() if k != "wind"}
 
 
@@ -729,6 +733,12 @@ def main_px4(args: argparse.Namespace) -> int:
     import signal
 
     def _term(*_a: Any) -> None:  # SIGTERM: stop every PX4 we started, then exit
+        for ch in list(_LIVE_CHILDREN):
+            with contextlib.suppress(Exception):
+                ch.terminate()
+        for ch in list(_LIVE_CHILDREN):
+            with contextlib.suppress(Exception):
+                ch.wait(20)
         for v in list(_LIVE):
             with contextlib.suppress(Exception):
                 v.px4.close() if hasattr(v, "px4") else v.kill()
@@ -767,18 +777,43 @@ def main_px4(args: argparse.Namespace) -> int:
                     print(f"flight r{run} {ctrl} attempt {attempt} failed: {e!r}"[:2000], flush=True)
             print(f"flight r{run} {ctrl} FAILED: {err!r}"[:300], flush=True)
 
+        if args.one_flight:  # a child of the parallel mode: one flight into the raw dir
+            run_s, ctrl = args.one_flight.split(":")
+            one(int(run_s), ctrl)
+            return 0 if (int(run_s), ctrl) in results else 1
+        import subprocess
+        import tempfile
+
+        raw_dir = args.raw or tempfile.mkdtemp(prefix="fq_px4_raw_")
         for run in range(runs):
             order = ("offboardd", "px4") if run % 2 == 0 else ("px4", "offboardd")
             if args.parallel >= 2:
-                th = [threading.Thread(target=one, args=(run, c), daemon=True) for c in order]
-                for t in th:
-                    t.start()
+                # one process per flight: two flights in one Python process share one GIL with
+                # four MAVLink parsers and stall each other's 50 Hz streams on a loaded host
+                procs = []
+                for c in order:
+                    cmd = [sys.executable, os.path.abspath(__file__), "--vehicle", "px4", "--one-flight", f"{run}:{c}",
+                           "--raw", raw_dir, "--rate", str(args.rate)]
+                    cmd += ["--quick"] if args.quick else []
+                    cmd += ["--profile-set", args.profile_set] if args.profile_set else []
+                    procs.append(subprocess.Popen(cmd))
+                    _LIVE_CHILDREN.append(procs[-1])
                     time.sleep(3.0)  # stagger the boots
-                for t in th:
-                    t.join()
+                for pr in procs:
+                    pr.wait()
+                    _LIVE_CHILDREN.remove(pr)
             else:
                 for c in order:
                     one(run, c)
+        if args.parallel >= 2:
+            for path in sorted(glob.glob(os.path.join(raw_dir, "px4_r*_*.json"))):
+                run_s, ctrl = os.path.basename(path)[len("px4_r"):-len(".json")].split("_", 1)
+                if int(run_s) >= runs:
+                    continue
+                raw = json.load(open(path))
+                fl = Flight(None, None)
+                fl.rows, fl.marks = raw["rows"], raw["marks"]
+                results[(int(run_s), ctrl)] = (fl, raw["extra"], raw.get("load", "?"))
     for (run, ctrl), (fl, extra, load) in sorted(results.items()):
         m = metrics(fl, extra)
         ht = extra.get("hte_true", math.nan)
@@ -874,9 +909,14 @@ def main() -> int:
     ap.add_argument("--profile-set", default="", metavar="NAME=V,...",
                     help="--vehicle px4: fly offboardd with sitl_sih_quadx changed by these parameters (e.g. OFB_SHAPE_AUTO=0)")
     ap.add_argument("--section", default="flight_quality_px4", help="--vehicle px4: docs/BENCHMARKS.md section to write")
+    ap.add_argument("--one-flight", default="", metavar="RUN:CTRL", help=argparse.SUPPRESS)
+    ap.add_argument("--tolerant", action="store_true",
+                    help="sim: the daemon watchdogs of --vehicle px4 (stall 1 s, stale 1 s, follow TTL 2 s), for comparable figures")
     args = ap.parse_args()
     if args.vehicle == "px4":
         return main_px4(args)
+    global TOLERANT
+    TOLERANT = args.tolerant
     models = [m for m in args.models.split(",") if m]
     for m in models:
         if m not in PROFILE:
@@ -906,7 +946,11 @@ def main() -> int:
                     loads.append(raw.get("load", f"{model}/{seed}/{ctrl} ?"))
                 else:
                     loads.append(f"{model}/{seed}/{ctrl} {B.loadavg()}")
-                    fl, extra = fly_one(ctrl, model, seed, args.quick, args.rate)
+                    try:
+                        fl, extra = fly_one(ctrl, model, seed, args.quick, args.rate)
+                    except Exception as e:  # noqa: BLE001 -- a starved host: one retry, said so
+                        print(f"flight {model}/{seed}/{ctrl} failed, retried: {e!r}"[:300], flush=True)
+                        fl, extra = fly_one(ctrl, model, seed, args.quick, args.rate)
                 m = metrics(fl, extra)
                 flights[ctrl] = fl
                 if args.raw and not args.from_raw:

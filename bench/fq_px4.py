@@ -33,7 +33,9 @@ from daemon.px4sitl.launcher import Px4Sitl, start_px4
 
 G = 9.80665
 SIH_T_MAX_N = 5.0
-PX4_PARAMS = {"COM_OBL_RC_ACT": 5}   # offboard loss -> Hold (the daemon insists on it too)
+# offboard loss -> Hold (the daemon insists on it too) after 2 s: on the loaded shared host the
+# companions' 50 Hz streams stall for over a second now and then; the daemon's follow TTL is 2 s too
+PX4_PARAMS = {"COM_OBL_RC_ACT": 5, "COM_OF_LOSS_T": 2.0}
 
 
 class Px4Control:

@@ -148,6 +148,8 @@ profiles:
     MPC_ACC_UP_MAX:    4.0       # m/s^2, [0.1, 20]
     MPC_ACC_DOWN_MAX:  3.0       # m/s^2, [0.1, 20]
     MPC_JERK_MAX:      8.0       # m/s^3, [0.5, 500]
+    MPC_ACC_HOR:       3.0       # m/s^2, [0.1, 20]; auto-mode acceleration (OFB_SHAPE_AUTO's generator)
+    MPC_JERK_AUTO:     4.0       # m/s^3, [0.5, 500]; auto-mode jerk (OFB_SHAPE_AUTO's generator)
     MPC_XY_CRUISE:     5.0       # m/s, [0.1, 30]; auto-mode cruise speed
     # Manual (stick) modes
     MAN_DEADZONE:      0.1       # [0, 0.9]
@@ -178,3 +180,8 @@ profiles:
     OFB_DRAG_XY:       0.0       # 1/s, [0, 5]; linear drag per unit mass fed forward horizontally (SIH quadx: 1.0)
     OFB_DRAG_Z:        0.0       # 1/s, [0, 5]; the same vertically
     OFB_USE_HTE:       1         # 1: fly the hover-thrust estimate; 0: fly MPC_THR_HOVER
+    OFB_SHAPE_AUTO:    0         # 1: goto / waypoints / follow targets through a jerk-limited reference
+                                 # (MPC_ACC_HOR, MPC_ACC_UP/DOWN_MAX, MPC_JERK_AUTO) like PX4's auto modes:
+                                 # a jumping target is approached without overshoot, a moving one passes as is
+    OFB_ATT_LAG:       0.0       # s, [0, 0.5]; lead a shaped reference by the attitude loop's lag
+                                 # (acceleration + jerk * lag fed forward; PX4 SIH quadx: ~0.1)

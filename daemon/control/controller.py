@@ -16,6 +16,7 @@ import numpy as np
 
 from . import control_math as cm
 from .auto import NAN3, AutoState, Setpoint, auto_setpoint, shift_auto_state
+from .smoothing import attitude_lag_lead, shaped_drag_velocity
 from .control_math import G, Vec3, clamp, finite3
 from .hover_thrust_estimator import HteState, hte_init, hte_step
 from .land_detector import LandDetectorState, land_detector_step
@@ -447,7 +448,7 @@ class PositionController:
 
     def _seed_control_auto(self, task: object, t: _Tick) -> Setpoint:
         """Seed ``control_auto``: takeoff, land, waypoints, follow-target (see auto.py)."""
-        sp, self._auto = auto_setpoint(task, self._auto, t.pos, self._land.landed, self._p)
+        sp, self._auto = auto_setpoint(task, self._auto, t.pos, self._land.landed, self._p, t.vel, t.dt)
         if _isf(sp.yaw):
             self._yaw_sp = cm.wrap_pi(sp.yaw)
         return sp._replace(yaw=self._yaw_sp)
@@ -555,9 +556,15 @@ class PositionController:
         self._control_vel_enabled_prev = flags.velocity or on_ground
 
         # --- feed-forward: setpoint acceleration + linear drag (OFB_DRAG_XY/Z) --------------
-        acc_ff = sp.acc
+        acc_ff, vel_drag = sp.acc, vel_sp
+        if _isf(sp.jerk[0]) or _isf(sp.jerk[2]):
+            # a shaped reference carries the motion in its own velocity: the drag is fed forward on
+            # that, and the position correction keeps the drag's natural damping (no overshoot)
+            vel_drag = shaped_drag_velocity(vel_sp, sp.vel, sp.jerk)
+        if flying and p.att_lag_s > 0.0:  # OFB_ATT_LAG: lead a shaped reference by the attitude lag
+            acc_ff, vel_drag = attitude_lag_lead(sp.acc, sp.jerk, vel_drag, p.att_lag_s)
         if flying and (p.drag_lin_xy > 0.0 or p.drag_lin_z > 0.0):
-            acc_ff = self._drag_feed_forward(acc_ff, vel_sp)
+            acc_ff = self._drag_feed_forward(acc_ff, vel_drag)
 
         # --- velocity PID -> acceleration -> thrust (today's PX4) ---------------------------
         gp, gi, gd = self._g

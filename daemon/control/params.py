@@ -53,6 +53,8 @@ class ControlParams:
     acc_up_max: float = _p("MPC_ACC_UP_MAX", 4.0, "m/s^2", 0.1, 20.0)
     acc_down_max: float = _p("MPC_ACC_DOWN_MAX", 3.0, "m/s^2", 0.1, 20.0)
     jerk_max: float = _p("MPC_JERK_MAX", 8.0, "m/s^3", 0.5, 500.0)
+    acc_hor: float = _p("MPC_ACC_HOR", 3.0, "m/s^2", 0.1, 20.0, doc="auto-mode horizontal acceleration (OFB_SHAPE_AUTO's generator)")
+    jerk_auto: float = _p("MPC_JERK_AUTO", 4.0, "m/s^3", 0.5, 500.0, doc="auto-mode jerk limit (OFB_SHAPE_AUTO's generator)")
     xy_cruise: float = _p("MPC_XY_CRUISE", 5.0, "m/s", 0.1, 30.0, doc="auto-mode cruise speed")
     # Manual (stick) modes
     man_deadzone: float = _p("MAN_DEADZONE", 0.1, "1", 0.0, 0.9)
@@ -83,6 +85,10 @@ class ControlParams:
     drag_lin_xy: float = _p("OFB_DRAG_XY", 0.0, "1/s", 0.0, 5.0, doc="linear drag per unit mass fed forward horizontally (SIH quadx: 1.0)")
     drag_lin_z: float = _p("OFB_DRAG_Z", 0.0, "1/s", 0.0, 5.0, doc="linear drag per unit mass fed forward vertically")
     use_hte: float = _p("OFB_USE_HTE", 1.0, "bool", 0.0, 1.0, doc="1: fly the hover-thrust estimate; 0: fly MPC_THR_HOVER")
+    shape_auto: float = _p("OFB_SHAPE_AUTO", 0.0, "bool", 0.0, 1.0,
+                           doc="1: goto/waypoint/follow targets through a jerk-limited reference generator (MPC_ACC_HOR, MPC_JERK_AUTO), as PX4's auto modes")
+    att_lag_s: float = _p("OFB_ATT_LAG", 0.0, "s", 0.0, 0.5,
+                          doc="lead for the attitude loop's lag: a shaped reference's acceleration fed forward this far ahead (from its jerk)")
 
 
 PARAM_FIELDS = {f.metadata["px4"]: f for f in fields(ControlParams)}

@@ -8,3 +8,9 @@ MPC_THR_HOVER: 0.49
 # Feed the known linear drag forward so a moving setpoint is tracked without lag.
 OFB_DRAG_XY: 1.0
 OFB_DRAG_Z: 1.0
+# As sitl_sih_quadx (the same vehicle on real PX4): shaped position targets, attitude-lag lead.
+OFB_SHAPE_AUTO: 1
+MPC_ACC_HOR: 5.0
+MPC_JERK_AUTO: 10.0
+OFB_ATT_LAG: 0.1
+HTE_HT_NOISE: 0.05
