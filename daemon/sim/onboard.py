@@ -29,6 +29,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from daemon.control.hover_thrust_estimator import hte_init, hte_step
 from daemon.sim.models import GRAVITY_M_S2, QuadModel
 
 NAN = float("nan")
@@ -721,19 +722,35 @@ class LandDetector:
 
 
 class HoverThrustEstimator:
-    """A low-pass stand-in for PX4's hover-thrust estimator (MPC_USE_HTE): runs while flying
-    in a position mode, from the collective thrust and the measured vertical acceleration."""
+    """PX4's hover-thrust estimator (mc_hover_thrust_estimator, MPC_USE_HTE): its zero-order
+    Kalman filter (daemon/control/hover_thrust_estimator.py runs the same algorithm) with PX4's
+    default HTE_HT_NOISE / HTE_ACC_GATE / HTE_HT_ERR_INIT, fed the collective thrust and the
+    estimate's vertical acceleration while flying in a position mode. The value mc_pos_control
+    uses follows the filter only while the filter calls itself valid, as in PX4.
 
-    def __init__(self, initial: float, tau_s: float = 2.0) -> None:
-        self.value = initial
-        self.tau_s = tau_s
+    It replaced a 2 s low-pass on the thrust ratio: on real PX4 SITL a +20 % mass left PX4's
+    estimate 6-9 % off after 5 s (docs/SIM_FIDELITY.md, flight responses); the low-pass was 1-2 %."""
+
+    HT_NOISE = 0.0036   # PX4 defaults
+    ACC_GATE = 3.0
+    HT_ERR_INIT = 0.1
+
+    def __init__(self, initial: float) -> None:
+        self._value = initial
+        self._s = hte_init(initial, self.HT_ERR_INIT)
+
+    @property
+    def value(self) -> float:
+        return self._value
+
+    @value.setter
+    def value(self, v: float) -> None:  # MPC_THR_HOVER set: restart the filter there
+        self._value = float(v)
+        self._s = hte_init(float(v), self.HT_ERR_INIT)
 
     def update(self, thrust_up: float, acc_d: float, vel_d: float, dt: float) -> None:
         if not (_isfinite(thrust_up) and _isfinite(acc_d)) or abs(vel_d) > 2.0 or thrust_up < 0.05:
             return
-        denom = GRAVITY_M_S2 - acc_d
-        if denom < 2.0:
-            return
-        meas = thrust_up * GRAVITY_M_S2 / denom
-        self.value += (dt / self.tau_s) * (meas - self.value)
-        self.value = min(0.9, max(0.1, self.value))
+        self._s = hte_step(self._s, -acc_d, thrust_up, dt, self.HT_NOISE, self.ACC_GATE)
+        if self._s.valid:
+            self._value = min(0.9, max(0.1, self._s.hover))
