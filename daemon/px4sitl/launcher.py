@@ -144,6 +144,11 @@ class Px4Sitl:
         self._lock_fd: int | None = lock_fd
         self._owns_workdir = owns_workdir
         self.keep_workdir = False
+        self.boot_params: dict[str, float | int] = {}
+        # Why this instance must not be reused (a test changed it beyond what a landing undoes:
+        # a parameter, a drained battery, a failure); None while it is clean.
+        self.dirty: str | None = None
+        self.params_changed: dict[str, str] = {}
         self.mavsdk_url = f"udpin://127.0.0.1:{self.ports.onboard}"
         self.truth = GroundTruth(self.ports.truth, on_error=self._tail_note)
 
@@ -192,7 +197,22 @@ class Px4Sitl:
         return out
 
     def param_set(self, name: str, value: float | int) -> None:
+        """Set a parameter now; the instance then counts as changed (``dirty``) for reuse."""
         self.shell("param", "set", name, str(value))
+        self.params_changed[name] = str(value)
+        self.dirty = self.dirty or f"param {name} set to {value}"
+
+    def mark_dirty(self, reason: str) -> None:
+        """Do not hand this instance to another test (e.g. its battery was drained)."""
+        self.dirty = self.dirty or reason
+
+    def preflight_ok(self) -> tuple[bool, str]:
+        """PX4's own pre-arm verdict now (``commander check``): (armable, what it said)."""
+        try:
+            out = self.shell("commander", "check")
+        except (Px4Error, subprocess.TimeoutExpired) as exc:
+            return False, str(exc)
+        return "Preflight check: OK" in out, out.strip()
 
     def param_get(self, name: str) -> str:
         out = self.shell("param", "show", name)
@@ -268,6 +288,7 @@ def start_px4(params: Mapping[str, float | int] | None = None, *, run_sh: Path |
         os.close(lock_fd)
         raise
     px4 = Px4Sitl(proc, instance, lock_fd, wd, owns)
+    px4.boot_params = dict(params or {})
     try:
         px4.wait_log(re.escape(READY_LINE))
         if wait_armable:
