@@ -117,7 +117,18 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", metavar="ROW", help="run only these rows (names: see --list)")
     ap.add_argument("--list", action="store_true", help="list the row names and exit")
     ap.add_argument("--no-write", action="store_true", help="do not write docs/RELIABILITY.md")
-    args = ap.parse_args()
+    ap.add_argument("--vehicle", choices=("sim", "px4"), default="sim",
+                    help="px4: the real-PX4 rows (bench/fault_matrix_px4.py), their own table in the doc")
+    args, rest = ap.parse_known_args()
+    if args.vehicle == "px4":
+        from bench.fault_matrix_px4 import main as main_px4
+
+        argv = [a for a in sys.argv[1:] if not a.startswith("--vehicle")]
+        if "px4" in argv and "--vehicle" in sys.argv:  # "--vehicle px4" (two words): drop the value
+            argv.remove("px4")
+        return main_px4(argv)
+    if rest:
+        ap.error(f"unrecognized arguments: {' '.join(rest)}")
     if args.list:
         for row in ROWS:
             print(f"{row.name:24s} {row.fault}")
@@ -141,6 +152,8 @@ def main() -> int:
     if not args.no_write and not args.only:
         os.makedirs(os.path.dirname(DOC), exist_ok=True)
         text = render(results, wall, existing_section(SOAK_START, SOAK_END), existing_section(NOTES_START, NOTES_END))
+        px4_table = existing_section("<!-- px4matrix:start -->", "<!-- px4matrix:end -->")  # bench/fault_matrix_px4.py's
+        text = text.rstrip() + "\n\n" + px4_table + "\n" if px4_table else text
         with open(DOC, "w") as f:  # read the kept sections first: opening for writing truncates
             f.write(text)
         print(f"wrote {DOC}", file=sys.stderr)

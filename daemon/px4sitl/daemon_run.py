@@ -32,12 +32,17 @@ REPO = Path(__file__).resolve().parents[2]
 
 # The daemon's config for the SIH quadrotor: its profile, a JSON log at info (the tests read
 # its events), a flight log. ``connection.url`` is set per run (PX4's port, or the relay's).
+# loop_stall_s 0.6 instead of 0.25: on the shared 2-core test host (load 10-16 seen) a Python
+# process is sometimes descheduled for ~0.5 s, and the watchdog is right to act on that; 0.6 s
+# still hands over before PX4's own 1 s offboard loss. The loop-stall row sets its own bound.
 BASE_CONFIG = """\
 connection:
   url: {url}
 control:
   rate_hz: 50
   profile: sitl_sih_quadx
+failsafe:
+  loop_stall_s: 0.6
 log:
   level: info
   format: json

@@ -266,9 +266,11 @@ def _stop_group(proc: subprocess.Popen[bytes]) -> None:
 
 def start_px4(params: Mapping[str, float | int] | None = None, *, run_sh: Path | None = None,
               workdir: Path | None = None, wait_armable: bool = True, gt_rate_hz: int = 100,
-              preferred_instance: int | None = None) -> Px4Sitl:
+              preferred_instance: int | None = None, heartbeat_rate_hz: int = 20) -> Px4Sitl:
     """Start PX4 SITL on a free instance and wait until it is up (and armable, by default:
-    commander's "Ready for takeoff!"). Raises Px4Error with the log tail when it does not come up."""
+    commander's "Ready for takeoff!"). PX4's HEARTBEAT on the ground-truth link (its reported
+    mode, ``Truth.mode``) is raised to ``heartbeat_rate_hz`` (PX4: 1 Hz), so a mode change is seen
+    within 1/rate s; the onboard link the daemon uses is untouched. Raises Px4Error with the log tail when it does not come up."""
     exe = run_sh or find_run_sh()
     if exe is None:
         raise Px4Error(HOW_TO_GET)
@@ -291,6 +293,10 @@ def start_px4(params: Mapping[str, float | int] | None = None, *, run_sh: Path |
     px4.boot_params = dict(params or {})
     try:
         px4.wait_log(re.escape(READY_LINE))
+        if heartbeat_rate_hz:
+            # PX4 sends its mode in a 1 Hz HEARTBEAT; judging a time to Hold needs it finer.
+            px4.shell("mavlink", "stream", "-r", str(heartbeat_rate_hz), "-s", "HEARTBEAT",
+                      "-u", str(px4.ports.truth_px4))
         if wait_armable:
             px4.wait_log(re.escape(ARMABLE_LINE))
         px4.truth.truth()  # ground truth flows

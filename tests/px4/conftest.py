@@ -22,7 +22,6 @@ A failed test keeps PX4's working dir and reports its log path and tail.
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -30,13 +29,11 @@ from typing import Any, Callable, Iterator
 import pytest
 
 from daemon.px4sitl.daemon_run import DaemonRun, run_daemon
-from daemon.px4sitl.launcher import HOW_TO_GET, Px4Error, Px4Sitl, find_run_sh, start_px4
+from daemon.px4sitl.launcher import HOW_TO_GET, Px4Sitl, find_run_sh
+from daemon.px4sitl.pool import Px4Pool
 
 REQUIRE_ENV = "OFFBOARDD_REQUIRE_PX4"
 DEFAULT_PARAMS: dict[str, float | int] = {"COM_OBL_RC_ACT": 5}
-# PX4 may leave these after a landing or a failsafe; a disarmed vehicle in them is reused.
-# AUTO_LAND is switched to Hold first (PX4 refuses to arm in LAND).
-REUSABLE_MODES = {"AUTO_LOITER", "POSCTL", "ALTCTL", "MANUAL", "STABILIZED", "AUTO_READY", "OFFBOARD"}
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -60,69 +57,15 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[Any]) -> 
                          f"log kept: {px4.log_path} (working dir {px4.workdir})\n{px4.log_tail(60)}"))
 
 
-class _Pool:
-    """This process's one PX4 instance."""
-
-    def __init__(self) -> None:
-        self.px4: Px4Sitl | None = None
-        self.starts = 0
-        self.ground_alt_m: float | None = None
-
-    def _start(self) -> Px4Sitl:
-        self.close()
-        px4 = start_px4(params=DEFAULT_PARAMS)
-        self.starts += 1
-        self.px4 = px4
-        self.ground_alt_m = px4.truth.truth().alt_m
-        return px4
-
-    def why_not_reusable(self, px4: Px4Sitl) -> str | None:
-        if px4.dirty:
-            return px4.dirty
-        if not px4.alive():
-            return "PX4 exited"
-        tr = px4.truth.truth()
-        if tr.armed:
-            return "armed"
-        speed = math.sqrt(sum(v * v for v in tr.vel_ned))
-        if speed > 0.3:
-            return f"moving at {speed:.2f} m/s"
-        if self.ground_alt_m is not None and abs(tr.alt_m - self.ground_alt_m) > 0.5:
-            return f"not on the ground ({tr.alt_m - self.ground_alt_m:+.2f} m)"
-        if tr.mode == "AUTO_LAND" or tr.mode not in REUSABLE_MODES:
-            with contextlib.suppress(Px4Error):
-                px4.shell("commander", "mode", "auto:loiter")
-                tr = px4.truth.wait_for(lambda t: t.mode == "AUTO_LOITER", 5.0, "back to Hold")
-            if tr.mode != "AUTO_LOITER":
-                return f"left in {tr.mode}"
-        # A just-landed PX4 may take a few seconds to be armable again (land detector, checks).
-        for _ in range(10):
-            ok, said = px4.preflight_ok()
-            if ok:
-                return None
-            px4.truth.sleep_sim(1.0)
-        return f"not armable: {said}"
-
-    def get(self) -> Px4Sitl:
-        if self.px4 is not None and self.why_not_reusable(self.px4) is None:
-            return self.px4
-        return self._start()
-
-    def close(self) -> None:
-        if self.px4 is not None:
-            px4, self.px4 = self.px4, None
-            px4.close()
-
-
 @pytest.fixture(scope="session")
-def _px4_pool() -> Iterator[_Pool]:
-    pool = _Pool()
+def _px4_pool() -> Iterator[Px4Pool]:
+    pool = Px4Pool(DEFAULT_PARAMS)
     yield pool
     pool.close()
 
 
 @pytest.fixture
-def px4(request: pytest.FixtureRequest, _px4_pool: _Pool) -> Iterator[Px4Sitl]:
+def px4(request: pytest.FixtureRequest, _px4_pool: Px4Pool) -> Iterator[Px4Sitl]:
     if find_run_sh() is None:
         if os.environ.get(REQUIRE_ENV, "") not in ("", "0"):
             pytest.fail(f"{REQUIRE_ENV} is set but {HOW_TO_GET}", pytrace=False)

@@ -1,0 +1,97 @@
+"""`offboardd run` flies real PX4: connect, parameter cross-check, take-off, hover, goto,
+waypoints, velocity, follow, land, PX4 disarms; the flight log replays bit-exact.
+
+Judged by PX4's ground truth and its own reported mode, on PX4's clock."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from daemon.px4sitl.daemon_run import REPO
+from daemon.px4sitl.launcher import Px4Sitl
+
+from .helpers import EKF_HEIGHT_SLACK_M, dist_xy, speed, takeoff, wait_disarmed_on_ground
+
+
+def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp_path: Path) -> None:
+    d = daemon()
+    st = d.wait_ready()
+    assert st["flight_mode"] == "HOLD" and not st["armed"]
+    # COM_OBL_RC_ACT=5 (the fixture's boot value): no offboard-loss warning
+    assert not any(ev.get("event") == "px4_offboard_loss_action_not_hold" for ev in d.events())
+
+    t_ground = px4.truth.truth()
+    ground = t_ground.alt_m
+    tr = takeoff(px4, d, 3.0)
+    assert dist_xy(tr.pos_ned, t_ground.pos_ned) < 1.0, "take-off drifted sideways"
+
+    # hover: 5 s of PX4 time in OFFBOARD, within a metre (truth) of where it settled
+    with px4.truth.record() as hover:
+        px4.truth.sleep_sim(5.0)
+    assert all(s.mode == "OFFBOARD" and s.armed for s in hover)
+    assert max(dist_xy(s.pos_ned, tr.pos_ned) for s in hover) < 1.0
+    assert max(abs(s.alt_m - tr.alt_m) for s in hover) < 0.8
+
+    # goto 4 m north, 2 m east of the take-off point, 4 m up (the daemon's local NED = PX4's)
+    st = d.status()
+    n0, e0 = st["position_ned"][0], st["position_ned"][1]
+    r = d.cli("goto", f"{n0 + 4:.2f}", f"{e0 + 2:.2f}", "-4")
+    assert r.returncode == 0, r.stdout + r.stderr
+    want = (tr.pos_ned[0] + 4.0, tr.pos_ned[1] + 2.0)
+    tr = px4.truth.wait_for(lambda t: dist_xy(t.pos_ned, (*want, 0)) < 0.7 and speed(t) < 0.3, 30.0,
+                            "goto reached (truth)")
+    assert tr.mode == "OFFBOARD"
+
+    # waypoints: a 3 m leg south-west and back, then the last point is where it stops
+    wp = tmp_path / "wp.yaml"
+    wp.write_text(f"points:\n  - [{n0 + 1:.2f}, {e0 - 1:.2f}, -3]\n  - [{n0:.2f}, {e0:.2f}, -3.5]\n"
+                  "cruise_speed_m_s: 2.0\nacceptance_radius_m: 0.5\n")
+    r = d.cli("waypoints", str(wp))
+    assert r.returncode == 0, r.stdout + r.stderr
+    want = (t_ground.pos_ned[0], t_ground.pos_ned[1])
+    px4.truth.wait_for(lambda t: dist_xy(t.pos_ned, (*want, 0)) < 0.7 and speed(t) < 0.3, 40.0,
+                       "waypoints: last point reached (truth)")
+    d.wait_status(lambda s: (s.get("setpoint") or {}).get("auto_done") is True, 20.0, "waypoints done")
+
+    # velocity 1 m/s north for 3 s: it moves north by about 2-3 m, then holds
+    t0 = px4.truth.truth()
+    r = d.cli("velocity", "1", "0", "0", "--for", "3")
+    assert r.returncode == 0, r.stdout + r.stderr
+    px4.truth.wait_for(lambda t: t.vel_ned[0] > 0.7, 5.0, "velocity: moving north")
+    tr = px4.truth.wait_for(lambda t: t.t_s > t0.t_s + 4.0 and speed(t) < 0.3, 20.0, "velocity: stopped after its TTL")
+    moved = tr.pos_ned[0] - t0.pos_ned[0]
+    assert 1.5 < moved < 4.5, f"velocity 1 m/s for 3 s moved {moved:.2f} m north"
+    assert abs(tr.pos_ned[1] - t0.pos_ned[1]) < 0.7
+    assert tr.mode == "OFFBOARD"
+
+    # follow a target moving east at 1 m/s (updates at 5 Hz, as a tracker would send them)
+    st = d.status()
+    n, e = st["position_ned"][0], st["position_ned"][1]
+    t0 = px4.truth.truth()
+    for k in range(25):
+        tgt_e = e + 0.2 * k
+        r = d.ctl("follow", n=n, e=tgt_e, d=-3.0, vn=0.0, ve=1.0, vd=0.0)
+        assert r["ok"], r
+        px4.truth.sleep_sim(0.2)
+    tr = px4.truth.truth()
+    moved_e = tr.pos_ned[1] - t0.pos_ned[1]
+    assert 3.0 < moved_e < 6.5, f"follow east 1 m/s for 5 s moved {moved_e:.2f} m east"
+    assert tr.mode == "OFFBOARD"
+
+    # land: PX4 detects the landing and disarms by itself
+    r = d.cli("land")
+    assert r.returncode == 0, r.stdout + r.stderr
+    tr = wait_disarmed_on_ground(px4, ground, 60.0)
+    st = d.wait_status(lambda s: not s["armed"], 20.0, "daemon sees disarmed")
+    assert abs(tr.alt_m - ground) < EKF_HEIGHT_SLACK_M
+
+    # the flight log replays bit-exact
+    rc = d.stop()
+    assert rc == 0, d.tail()
+    logs = [p for p in d.flight_logs() if p.suffix == ".ulg" and not p.name.endswith("-standby.ulg")]
+    assert logs, f"no flight log in {d.flight_log_dir}"
+    r = subprocess.run([sys.executable, "-m", "daemon", "replay", str(logs[-1])], capture_output=True, text=True,
+                       timeout=120, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
