@@ -5,6 +5,7 @@ Judged by PX4's ground truth and its own reported mode, on PX4's clock."""
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,21 @@ from daemon.px4sitl.daemon_run import REPO
 from daemon.px4sitl.launcher import Px4Sitl
 
 from .helpers import EKF_HEIGHT_SLACK_M, dist_xy, speed, takeoff, wait_disarmed_on_ground
+
+# PX4's EKF is off the truth horizontally too (GPS noise; ~1 m seen within a flight): a position
+# is judged in the daemon's estimate tightly and against the truth with that slack.
+EKF_XY_SLACK_M = 1.5
+
+
+def settled_at(px4: Px4Sitl, d, n: float, e: float, sim_timeout_s: float, what: str) -> None:
+    """The daemon's estimate within 0.5 m of (n, e) and still; the truth within the EKF's slack."""
+    st = d.wait_status(lambda s: s["position_ned"] and dist_xy(s["position_ned"], (n, e, 0)) < 0.5
+                       and math.hypot(*s["velocity_ned"][:2]) < 0.3, sim_timeout_s, what)
+    tr = px4.truth.truth()
+    # the estimate and the truth share PX4's local origin to within the EKF's error
+    est_minus_truth = (st["position_ned"][0] - tr.pos_ned[0], st["position_ned"][1] - tr.pos_ned[1])
+    assert math.hypot(*est_minus_truth) < EKF_XY_SLACK_M + 1.0, f"{what}: estimate {st['position_ned']} vs truth {tr.pos_ned}"
+    assert tr.mode == "OFFBOARD", f"{what}: PX4 in {tr.mode}"
 
 
 def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp_path: Path) -> None:
@@ -31,18 +47,18 @@ def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp
     with px4.truth.record() as hover:
         px4.truth.sleep_sim(5.0)
     assert all(s.mode == "OFFBOARD" and s.armed for s in hover)
-    assert max(dist_xy(s.pos_ned, tr.pos_ned) for s in hover) < 1.0
+    assert max(dist_xy(s.pos_ned, tr.pos_ned) for s in hover) < EKF_XY_SLACK_M
     assert max(abs(s.alt_m - tr.alt_m) for s in hover) < 0.8
 
     # goto 4 m north, 2 m east of the take-off point, 4 m up (the daemon's local NED = PX4's)
     st = d.status()
     n0, e0 = st["position_ned"][0], st["position_ned"][1]
+    t0 = px4.truth.truth()
     r = d.cli("goto", f"{n0 + 4:.2f}", f"{e0 + 2:.2f}", "-4")
     assert r.returncode == 0, r.stdout + r.stderr
-    want = (tr.pos_ned[0] + 4.0, tr.pos_ned[1] + 2.0)
-    tr = px4.truth.wait_for(lambda t: dist_xy(t.pos_ned, (*want, 0)) < 0.7 and speed(t) < 0.3, 30.0,
-                            "goto reached (truth)")
-    assert tr.mode == "OFFBOARD"
+    settled_at(px4, d, n0 + 4, e0 + 2, 30.0, "goto reached")
+    tr = px4.truth.truth()
+    assert abs(dist_xy(tr.pos_ned, t0.pos_ned) - math.hypot(4, 2)) < EKF_XY_SLACK_M, "goto: truth did not fly ~4.5 m"
 
     # waypoints: a 3 m leg south-west and back, then the last point is where it stops
     wp = tmp_path / "wp.yaml"
@@ -50,20 +66,27 @@ def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp
                   "cruise_speed_m_s: 2.0\nacceptance_radius_m: 0.5\n")
     r = d.cli("waypoints", str(wp))
     assert r.returncode == 0, r.stdout + r.stderr
-    want = (t_ground.pos_ned[0], t_ground.pos_ned[1])
-    px4.truth.wait_for(lambda t: dist_xy(t.pos_ned, (*want, 0)) < 0.7 and speed(t) < 0.3, 40.0,
-                       "waypoints: last point reached (truth)")
-    d.wait_status(lambda s: (s.get("setpoint") or {}).get("auto_done") is True, 20.0, "waypoints done")
+    with px4.truth.record() as wp_track:
+        d.wait_status(lambda s: (s.get("setpoint") or {}).get("kind") == "waypoints"
+                      and (s.get("setpoint") or {}).get("auto_done") is True, 40.0, "waypoints done")
+        settled_at(px4, d, n0, e0, 20.0, "waypoints: last point")
+    # the truth passed near the first point on the way (it went there, not straight back)
+    first = (t_ground.pos_ned[0] + 1.0, t_ground.pos_ned[1] - 1.0)
+    assert min(dist_xy(s.pos_ned, (*first, 0)) for s in wp_track) < EKF_XY_SLACK_M
 
-    # velocity 1 m/s north for 3 s: it moves north by about 2-3 m, then holds
+    # velocity 1 m/s north for 3 s (the real command line), renewed by nobody: it moves north, and
+    # a hold over the socket before its time to live runs out keeps the daemon engaged
     t0 = px4.truth.truth()
     r = d.cli("velocity", "1", "0", "0", "--for", "3")
     assert r.returncode == 0, r.stdout + r.stderr
     px4.truth.wait_for(lambda t: t.vel_ned[0] > 0.7, 5.0, "velocity: moving north")
-    tr = px4.truth.wait_for(lambda t: t.t_s > t0.t_s + 4.0 and speed(t) < 0.3, 20.0, "velocity: stopped after its TTL")
+    px4.truth.sleep_sim(1.0)
+    r = d.ctl("hold")
+    assert r["ok"], r
+    tr = px4.truth.wait_for(lambda t: speed(t) < 0.3, 20.0, "velocity then hold: stopped")
     moved = tr.pos_ned[0] - t0.pos_ned[0]
-    assert 1.5 < moved < 4.5, f"velocity 1 m/s for 3 s moved {moved:.2f} m north"
-    assert abs(tr.pos_ned[1] - t0.pos_ned[1]) < 0.7
+    assert 1.0 < moved < 4.5, f"velocity 1 m/s for about 2 s moved {moved:.2f} m north (truth)"
+    assert abs(tr.pos_ned[1] - t0.pos_ned[1]) < EKF_XY_SLACK_M, "velocity north: drifted sideways (truth)"
     assert tr.mode == "OFFBOARD"
 
     # follow a target moving east at 1 m/s (updates at 5 Hz, as a tracker would send them)
@@ -77,15 +100,20 @@ def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp
         px4.truth.sleep_sim(0.2)
     tr = px4.truth.truth()
     moved_e = tr.pos_ned[1] - t0.pos_ned[1]
-    assert 3.0 < moved_e < 6.5, f"follow east 1 m/s for 5 s moved {moved_e:.2f} m east"
+    assert 3.0 < moved_e < 6.5, f"follow east 1 m/s for 5 s moved {moved_e:.2f} m east (truth)"
+    assert abs(tr.pos_ned[0] - t0.pos_ned[0]) < EKF_XY_SLACK_M, "follow east: drifted north/south (truth)"
     assert tr.mode == "OFFBOARD"
+    # and hold there, engaged (before the follow target's time to live runs out)
+    r = d.ctl("hold")
+    assert r["ok"], r
 
-    # land: PX4 detects the landing and disarms by itself
+    # land: the daemon's own landing (in OFFBOARD), PX4's land detector disarms
     r = d.cli("land")
     assert r.returncode == 0, r.stdout + r.stderr
     tr = wait_disarmed_on_ground(px4, ground, 60.0)
     st = d.wait_status(lambda s: not s["armed"], 20.0, "daemon sees disarmed")
     assert abs(tr.alt_m - ground) < EKF_HEIGHT_SLACK_M
+    assert not any(ev.get("event") == "failsafe" for ev in d.events()), [ev for ev in d.events() if ev.get("event") == "failsafe"]
 
     # the flight log replays bit-exact
     rc = d.stop()

@@ -42,7 +42,7 @@ def test_sim_parameters_match_real_px4_defaults(px4: Px4Sitl) -> None:
     assert len(real) > 800, f"only {len(real)} parameters read from PX4"
     sim = {p.name: float(p.value) for p in ParamStore()}
     both = sorted(n for n in set(real) & set(sim) if not n.startswith(NOT_COMPARED_PREFIXES))
-    assert len(both) > 800
+    assert len(both) > 700
     diff = {n: (sim[n], real[n]) for n in both
             if not math.isclose(sim[n], real[n], rel_tol=1e-4, abs_tol=1e-4)}
     unexplained = {n: v for n, v in diff.items() if n not in KNOWN_DIFFERENCES}

@@ -418,7 +418,8 @@ def row_geofence(ctx: Ctx) -> Result:
         t0 = px4.truth.truth().t_s
         r = d.cli("velocity", "1", "0", "0", "--for", "8")
         check(r.returncode == 0, f"ctl velocity: {r.stdout}{r.stderr}")
-        dt = reach_mode(px4, (HOLD,), t0, 10.0, rec)
+        # t0 is before `offboardd ctl` starts (a Python process: seconds on a loaded host)
+        dt = reach_mode(px4, (HOLD,), t0, 25.0, rec)
     stays(px4, HOLD, 2.0, "after the breach")
     reasons = failsafe_reasons(d)
     check("geofence_north" in reasons, f"failsafe reasons {reasons}")
