@@ -130,7 +130,9 @@ class DaemonRun:
                 data = f.read()
         except OSError:
             return ""
-        return f"--- daemon log {self.log_path} (tail) ---\n" + data[-nbytes:].decode(errors="replace")
+        # MAVSDK's "Sending message failed" (sends before PX4's address is known) floods the tail
+        lines = [ln for ln in data.decode(errors="replace").splitlines() if "Sending message failed" not in ln]
+        return f"--- daemon log {self.log_path} (tail) ---\n" + "\n".join(lines)[-nbytes:]
 
     def flight_logs(self) -> list[Path]:
         return sorted(Path(self.flight_log_dir).glob("*"))

@@ -14,7 +14,8 @@ Fixture ``daemon`` -> a factory: ``daemon(config="", url=None)`` starts ``offboa
 subprocess against the test's PX4 (``daemon.px4sitl.daemon_run.run_daemon``) with its socket
 and log in the test's tmp dir; every daemon it started is killed at the end.
 
-Where PX4 is absent the tier skips with ``launcher.HOW_TO_GET``; with ``OFFBOARDD_REQUIRE_PX4=1``
+Where PX4 is absent the tier is left out (deselected) and the run ends with the one line
+``px4 tier skipped: <launcher.HOW_TO_GET>`` (tests/conftest.py); with ``OFFBOARDD_REQUIRE_PX4=1``
 (``.ci/run`` sets it) an absent PX4 is an error instead, so CI cannot pass without the tier.
 A failed test keeps PX4's working dir and reports its log path and tail.
 """
@@ -36,11 +37,20 @@ REQUIRE_ENV = "OFFBOARDD_REQUIRE_PX4"
 DEFAULT_PARAMS: dict[str, float | int] = {"COM_OBL_RC_ACT": 5}
 
 
+def px4_required() -> bool:
+    return os.environ.get(REQUIRE_ENV, "") not in ("", "0")
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     here = Path(__file__).parent
-    for item in items:
-        if here in Path(str(item.fspath)).parents:
-            item.add_marker(pytest.mark.px4)
+    tier = [item for item in items if here in Path(str(item.fspath)).parents]
+    for item in tier:
+        item.add_marker(pytest.mark.px4)
+    # Without PX4 the tier is left out as a whole; tests/conftest.py prints the one line saying
+    # how to get PX4 (a skip per test would print it once per test file).
+    if tier and find_run_sh() is None and not px4_required():
+        items[:] = [item for item in items if item not in tier]
+        config.hook.pytest_deselected(items=tier)
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -67,9 +77,9 @@ def _px4_pool() -> Iterator[Px4Pool]:
 @pytest.fixture
 def px4(request: pytest.FixtureRequest, _px4_pool: Px4Pool) -> Iterator[Px4Sitl]:
     if find_run_sh() is None:
-        if os.environ.get(REQUIRE_ENV, "") not in ("", "0"):
+        if px4_required():
             pytest.fail(f"{REQUIRE_ENV} is set but {HOW_TO_GET}", pytrace=False)
-        pytest.skip(HOW_TO_GET)
+        pytest.skip(HOW_TO_GET)  # (normally left out at collection already)
     px4 = _px4_pool.get()
     request.node._px4 = px4
     yield px4

@@ -243,8 +243,8 @@ def row_gcs_posctl(ctx: Ctx) -> Result:
 
 def row_loop_stall(ctx: Ctx) -> Result:
     px4 = ctx.px4
-    # time.sleep releases the GIL: MAVSDK's own thread keeps re-sending the last setpoint, so
-    # PX4 sees a live stream and would fly the stale setpoint (no offboard loss) but for the watchdog
+    # Measured with the watchdog's stop disabled: PX4's own offboard loss fires 1.00 s into the stall
+    # ("Failsafe activated" in PX4's log), so a Hold within 0.7 s with no PX4 failsafe is the watchdog's.
     stall_s = 0.9
     d, _ = fly(ctx, "failsafe:\n  loop_stall_s: 0.4\n", argv=["-m", "tests.px4.stall_probe", "run"],
                env_extra={"OFFBOARDD_STALL_S": str(stall_s)})
