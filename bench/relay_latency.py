@@ -38,9 +38,20 @@ def _port() -> int:
     return p
 
 
-def _relay_proc(relay_port: int, px4_port: int, daemon_port: int, stop: "mp.synchronize.Event") -> None:
+def _relay_proc(relay_port: int, px4_port: int, daemon_port: int, stop: "mp.synchronize.Event", q: "mp.Queue[list[float]]") -> None:
+    # the relay's own work per datagram (receive returned -> sent), apart from waking up
+    work_us: list[float] = []
+    inner = Relay._on_datagram
+
+    def timed(self: Relay, direction: str, data: bytes) -> None:
+        t = time.perf_counter_ns()
+        inner(self, direction, data)
+        work_us.append((time.perf_counter_ns() - t) / 1000.0)
+
+    Relay._on_datagram = timed  # type: ignore[method-assign]
     with Relay(relay_port, px4_port, daemon_port=daemon_port):
         stop.wait()
+    q.put(work_us)
 
 
 def pct(xs: list[float], p: float) -> float:
@@ -53,6 +64,7 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=4000, help="datagrams per path")
     ap.add_argument("--rate", type=float, default=500.0, help="datagrams per second (both paths together)")
     ap.add_argument("--size", type=int, default=280, help="datagram bytes")
+    ap.add_argument("--write-docs", action="store_true", help="write the relay_latency section of docs/BENCHMARKS.md")
     args = ap.parse_args()
 
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # stands for PX4 (its 14580+N)
@@ -61,7 +73,8 @@ def main() -> int:
     via_relay = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the daemon behind the relay
     via_relay.bind(("127.0.0.1", 0))
     stop = mp.Event()
-    relay = mp.Process(target=_relay_proc, args=(relay_port, sender.getsockname()[1], via_relay.getsockname()[1], stop), daemon=True)
+    q: mp.Queue[list[float]] = mp.Queue()
+    relay = mp.Process(target=_relay_proc, args=(relay_port, sender.getsockname()[1], via_relay.getsockname()[1], stop, q), daemon=True)
     relay.start()
     time.sleep(1.0)  # the relay is up
     direct = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)     # the daemon without it
@@ -102,21 +115,45 @@ def main() -> int:
     for th in threads:
         th.join(2.0)
     stop.set()
+    work = q.get(timeout=10.0)
     relay.join(5.0)
     for s in (sender, via_relay, direct):
         s.close()
 
     load = os.getloadavg()
-    print(f"# {args.n} datagrams per path of {args.size} B at {args.rate:g}/s interleaved; load {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    print(f"{'path':8} {'n':>6} {'p50 us':>8} {'p90 us':>8} {'p99 us':>8} {'max us':>8}")
+    lines: list[str] = []
+    lines.append(f"# {args.n} datagrams per path of {args.size} B at {args.rate:g}/s interleaved; load {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    lines.append(f"{'path':8} {'n':>6} {'p50 us':>8} {'p90 us':>8} {'p99 us':>8} {'max us':>8}")
     for key in ("direct", "relay"):
         xs = lat[key]
-        print(f"{key:8} {len(xs):6d} {statistics.median(xs):8.1f} {pct(xs, 90):8.1f} {pct(xs, 99):8.1f} {max(xs):8.1f}")
+        lines.append(f"{key:8} {len(xs):6d} {statistics.median(xs):8.1f} {pct(xs, 90):8.1f} {pct(xs, 99):8.1f} {max(xs):8.1f}")
+    lines.append(f"{'relay work':10} {len(work):4d} {statistics.median(work):8.1f} {pct(work, 90):8.1f} {pct(work, 99):8.1f} {max(work):8.1f}"
+                 "   (inside the relay: datagram in hand -> sent)")
     d50, r50 = statistics.median(lat["direct"]), statistics.median(lat["relay"])
     d99, r99 = pct(lat["direct"], 99), pct(lat["relay"], 99)
-    print(f"relay_latency direct_p50_us={d50:.1f} relay_p50_us={r50:.1f} added_p50_us={r50 - d50:.1f} "
+    lines.append(f"relay_latency direct_p50_us={d50:.1f} relay_p50_us={r50:.1f} added_p50_us={r50 - d50:.1f} "
           f"direct_p99_us={d99:.1f} relay_p99_us={r99:.1f} added_p99_us={r99 - d99:.1f} "
+          f"work_p50_us={statistics.median(work):.1f} work_p99_us={pct(work, 99):.1f} "
           f"lost_direct={args.n - len(lat['direct'])} lost_relay={args.n - len(lat['relay'])}")
+    for text in lines:
+        print(text)
+    if args.write_docs:
+        from bench.benchlib import write_section
+
+        when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        body = "\n".join([
+            "## relay_latency (what daemon/px4sitl/relay.py adds to a datagram, idle)",
+            "",
+            f"`.venv/bin/python bench/relay_latency.py --n {args.n} --write-docs`, {when}, nproc {os.cpu_count()}, "
+            f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (the host shared with other engineers' PX4 runs).",
+            "One-way loopback latency of the same datagrams, interleaved in one run, direct and through the relay",
+            "(relay in its own process), and the relay's own work per datagram (in hand -> sent). The added",
+            "latency is that work plus one more process wake-up; at a high load average the wake-ups dominate",
+            "the p99 of both paths (the direct path's p99 shows it).",
+            "",
+            "```", *lines, "```",
+        ])
+        write_section("relay_latency", body)
     return 0
 
 

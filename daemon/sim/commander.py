@@ -338,7 +338,10 @@ class Commander:
             self._event(t_s, "mode_rejected", nav=nav.name, reason="no offboard setpoints at >= 2 Hz")
             self._statustext(4, "Switching to Offboard is currently not available")
             return TEMPORARILY_REJECTED
-        if nav.is_manual and not self.rc.active:
+        # PX4 (UserModeIntention::change) takes any mode while disarmed and checks it at arming
+        # (measured on real PX4 SITL: POSCTL with no manual control is taken on the ground, then
+        # arming is refused; in flight it is refused): only an armed vehicle refuses a manual mode.
+        if nav.is_manual and not self.rc.active and self.armed:
             self._event(t_s, "mode_rejected", nav=nav.name, reason="no RC")
             self._statustext(4, f"Switching to {nav.name} is currently not available")
             return TEMPORARILY_REJECTED

@@ -11,10 +11,11 @@ import pytest
 from daemon.px4sitl.launcher import Px4Sitl
 from tests.reliability import matrix_px4 as M
 
-# In the suite: one row per failsafe kind the issue names (the bench flies the rest, e.g. the
-# other delay/loss sizes).
-TIER_ROWS = ("sigterm", "sigkill", "gcs_hold", "gcs_posctl", "loop_stall", "link_loss_long",
-             "packet_loss_20", "battery_drain", "geofence", "arming_refused")
+# In the suite: one row per failsafe kind (the link faults in one flight, degraded_link); the bench
+# flies every row, e.g. each link fault on its own and delay_200ms (which fails on real PX4:
+# docs/SIM_FIDELITY.md, TIMESYNC).
+TIER_ROWS = ("sigterm", "sigkill", "gcs_hold", "gcs_posctl", "loop_stall", "degraded_link", "battery_drain",
+             "geofence", "arming_refused")
 
 
 @pytest.mark.parametrize("name", TIER_ROWS)

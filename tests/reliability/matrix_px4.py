@@ -387,6 +387,36 @@ def row_reorder_20(ctx: Ctx) -> Result:
     return _keeps_flying(ctx, 8.0, 1.0, reorder_pct=20)
 
 
+def row_degraded_link(ctx: Ctx) -> Result:
+    """One flight through the relay: 3 s each of 20 % loss, 50 % duplication, 20 % reordering and a
+    50 ms delay each way (all below the daemon's bounds: keeps flying OFFBOARD), then the link cut
+    both ways (PX4's offboard loss -> Hold; not re-taken when it returns). The tier's share of the
+    link rows; the matrix flies each separately too."""
+    px4 = ctx.px4
+    relay, d, hover = _relay_fly(ctx)
+    phases = (("loss 20 %", {"drop_pct": 20}), ("dup 50 %", {"dup_pct": 50}), ("reorder 20 %", {"reorder_pct": 20}),
+              ("delay 50 ms", {"delay_s": 0.05}))
+    devs = []
+    for what, fault in phases:
+        relay.set_fault("both", **fault)
+        rec = stays(px4, OFFBOARD, 3.0, f"under {what}")
+        devs.append(f"{what} {max(dist(s.pos_ned, hover.pos_ned) for s in rec):.2f} m")
+        hovered_within(rec, hover.pos_ned, 1.0)
+    relay.clear()
+    check(not failsafe_reasons(d), f"failsafe under a degraded link: {failsafe_reasons(d)}")
+    check(alive(d)["state"] == "engaged", "not engaged after the degraded phases")
+    loss_t = float(px4.param_get("COM_OF_LOSS_T"))
+    with px4.truth.record() as rec:
+        t0 = px4.truth.truth().t_s
+        relay.set_fault("both", blackhole=True)
+        dt = reach_mode(px4, (HOLD,), t0, loss_t + 0.5, rec)
+        px4.truth.sleep_sim(2.0)
+        relay.clear()
+    stays(px4, HOLD, 3.0, "after the link returned (no re-take)")
+    not_engaged(d, "after the cut")
+    return Result(True, dt, f"kept flying (max dev: {', '.join(devs)}); cut -> PX4 Hold; not re-taken", failsafe_reasons(d))
+
+
 def row_battery(ctx: Ctx) -> Result:
     """PX4's battery simulator drains in flight (SIM_BAT_DRAIN 30 s, floor SIM_BAT_MIN_PCT 0):
     the daemon's battery_land_pct (15 %) comes before PX4's critical 7 % -> the daemon lands."""
@@ -503,6 +533,8 @@ ROWS: tuple[Row, ...] = (
         "keeps flying OFFBOARD within 1 m, no failsafe", None, row_duplication_50),
     Row("reorder_20", "datagrams reordered 20 %", "relay: reorder_pct 20 both directions (held back past the next), 8 s",
         "keeps flying OFFBOARD within 1 m, no failsafe", None, row_reorder_20),
+    Row("degraded_link", "loss, duplication, reordering, delay, then a cut", "relay, both ways, 3 s each: 20 % loss, 50 % dup, 20 % reorder, 50 ms delay; then blackholed 2 s",
+        "keeps flying OFFBOARD within 1 m through the four; the cut -> PX4's offboard loss Hold within COM_OF_LOSS_T + 0.5 s, not re-taken", 1.5, row_degraded_link),
     Row("battery_drain", "battery drained by PX4's simulator", "SIM_BAT_MIN_PCT 0, SIM_BAT_DRAIN 30 s in flight",
         "daemon battery_low (15 %) -> PX4 Land, landed and disarmed", 40.0, row_battery),
     Row("geofence", "the daemon's geofence breached", "fence north_m max 3 m ahead; `ctl velocity 1 0 0 --for 8`",

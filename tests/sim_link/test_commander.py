@@ -151,7 +151,12 @@ def test_arming_refusals() -> None:
     assert c2.nav == Nav.AUTO_LAND
     assert c2.arm(1.0) == cm.TEMPORARILY_REJECTED  # PX4 refuses to arm in LAND
     c3, _ = make()
-    assert c3.set_mode(0.5, Nav.POSCTL) == cm.TEMPORARILY_REJECTED  # no RC, no POSCTL
+    # as real PX4: disarmed, POSCTL with no RC is taken and arming is then refused
+    assert c3.set_mode(0.5, Nav.POSCTL) == cm.ACCEPTED and c3.nav == Nav.POSCTL
+    assert c3.arm(5.0) == cm.TEMPORARILY_REJECTED
+    c3.set_mode(5.1, Nav.AUTO_LOITER)
+    assert c3.arm(5.2) == cm.ACCEPTED
+    assert c3.set_mode(5.3, Nav.POSCTL) == cm.TEMPORARILY_REJECTED  # armed, no RC: refused
     c4, q4 = make()
     q4.estimate.pos_valid = False
     c4.estimate_ok = False
