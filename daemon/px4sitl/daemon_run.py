@@ -32,9 +32,11 @@ REPO = Path(__file__).resolve().parents[2]
 
 # The daemon's config for the SIH quadrotor: its profile, a JSON log at info (the tests read
 # its events), a flight log. ``connection.url`` is set per run (PX4's port, or the relay's).
-# loop_stall_s 0.6 instead of 0.25: on the shared 2-core test host (load 10-16 seen) a Python
-# process is sometimes descheduled for ~0.5 s, and the watchdog is right to act on that; 0.6 s
-# still hands over before PX4's own 1 s offboard loss. The loop-stall row sets its own bound.
+# loop_stall_s 0.6 (shipped 0.25) and position/attitude_stale_s 0.5 (shipped 0.3): on the shared
+# 2-core test host (load averages of 10-29 seen while several PX4 tiers ran) a Python process is
+# now and then descheduled for 0.3-0.5 s, and the daemon is right to fail safe on that, but it is
+# the host, not the fault under test. Both stay below PX4's own 1 s offboard loss, so each still
+# hands over first. Rows about these bounds set their own (the loop-stall row: 0.4 s).
 BASE_CONFIG = """\
 connection:
   url: {url}
@@ -43,6 +45,8 @@ control:
   profile: sitl_sih_quadx
 failsafe:
   loop_stall_s: 0.6
+  position_stale_s: 0.5
+  attitude_stale_s: 0.5
 log:
   level: info
   format: json

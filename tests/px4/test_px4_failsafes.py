@@ -18,6 +18,7 @@ TIER_ROWS = ("sigterm", "sigkill", "gcs_hold", "gcs_posctl", "loop_stall", "degr
              "geofence", "arming_refused")
 
 
+@pytest.mark.timeout(600)  # the waits inside are bounded on PX4's clock; this backs them up on a slow host
 @pytest.mark.parametrize("name", TIER_ROWS)
 def test_px4_failsafe_row(name: str, px4: Px4Sitl, tmp_path: Path) -> None:
     row = M.row_by_name(name)

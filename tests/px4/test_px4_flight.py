@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from daemon.px4sitl.daemon_run import REPO
 from daemon.px4sitl.launcher import Px4Sitl
 
@@ -31,6 +33,7 @@ def settled_at(px4: Px4Sitl, d, n: float, e: float, sim_timeout_s: float, what: 
     assert tr.mode == "OFFBOARD", f"{what}: PX4 in {tr.mode}"
 
 
+@pytest.mark.timeout(900)  # every wait inside is bounded on PX4's clock; this only backs them up on a slow host
 def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp_path: Path) -> None:
     d = daemon()
     st = d.wait_ready()

@@ -7,7 +7,8 @@ Faults come from what can be done to a real PX4 without changing it: the relay
 ground station would send them (PX4's own shell: ``commander mode ...``, the command a GCS's
 DO_SET_MODE ends in), PX4 parameters (battery simulator, RC input mode). One expected outcome per
 row, decided by the fault's size against the daemon's bounds (position_stale_s 0.3,
-link_latency_max_s 0.15, link_lost_s 3: the defaults; loop_stall_s 0.6: daemon_run.BASE_CONFIG) and PX4's (COM_OF_LOSS_T 1.0 s,
+link_latency_max_s 0.15, link_lost_s 3: the defaults; position/attitude_stale_s 0.5 and loop_stall_s
+0.6: daemon_run.BASE_CONFIG, for the shared host) and PX4's (COM_OF_LOSS_T 1.0 s,
 COM_OBL_RC_ACT 5 = Hold).
 
 Time to safe: PX4 seconds from the injection (the newest truth sample when it was done) to the
@@ -39,6 +40,9 @@ LAND = "AUTO_LAND"
 OFFBOARD = "OFFBOARD"
 ALT_M = 3.0
 EKF_HEIGHT_SLACK_M = 1.0   # PX4's EKF height is 0.1-0.8 m off the truth
+# Hover judged against the truth: PX4's EKF wanders about a metre horizontally against it within a
+# flight (a clean 5-8 s hover showed up to 0.9 m), and the daemon flies the estimate.
+HOVER_TRUTH_M = 1.5
 
 
 class RowFailed(AssertionError):
@@ -66,6 +70,7 @@ class Ctx:
     tmp: Path
     stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
     daemons: list[DaemonRun] = field(default_factory=list)
+    retried_takeoff: bool = False
 
     def daemon(self, config: str = "", url: str | None = None, **kw: Any) -> DaemonRun:
         d = self.stack.enter_context(run_daemon(self.px4, self.tmp, config, url=url, name=f"daemon{len(self.daemons) + 1}", **kw))
@@ -107,9 +112,22 @@ def takeoff(px4: Px4Sitl, d: DaemonRun, alt_m: float = ALT_M) -> Truth:
 
 
 def fly(ctx: Ctx, config: str = "", url: str | None = None, **kw: Any) -> tuple[DaemonRun, Truth]:
+    """A daemon hovering at ALT_M. The row's subject is the fault after this, not the take-off
+    (tests/px4/test_px4_flight.py judges that): when the daemon refused its own take-off cleanly
+    (``engage_failed``: e.g. PX4's OFFBOARD not confirmed in time on a host at load 20+) and PX4 is
+    back disarmed on the ground, the take-off is tried once more."""
     d = ctx.daemon(config, url=url, **kw)
     d.wait_ready()
-    return d, takeoff(ctx.px4, d)
+    try:
+        return d, takeoff(ctx.px4, d)
+    except Exception:
+        if not any(ev.get("event") == "engage_failed" for ev in d.events()):
+            raise
+    px4 = ctx.px4
+    px4.truth.wait_for(lambda t: not t.armed and speed(t) < 0.2, 20.0, "disarmed after the refused take-off")
+    d.wait_status(lambda st: st["state"] == "standby" and not st["armed"], 20.0, "standby after the refused take-off")
+    ctx.retried_takeoff = True
+    return d, takeoff(px4, d)
 
 
 def first_mode(samples: list[Truth], modes: tuple[str, ...], t0: float) -> Truth | None:
@@ -237,7 +255,7 @@ def row_gcs_posctl(ctx: Ctx) -> Result:
     check("notify negative" in said, f"PX4 did not log its refusal: {said.strip()[-300:]}")
     st = alive(d)
     check(st["state"] == "engaged", f"daemon {st['state']}")
-    dev = hovered_within(rec, hover.pos_ned, 1.0)
+    dev = hovered_within(rec, hover.pos_ned, HOVER_TRUTH_M)
     return Result(True, None, f"PX4 refused POSCTL (no manual control): stayed OFFBOARD, daemon engaged, dev {dev:.2f} m", ())
 
 
@@ -270,14 +288,14 @@ def _relay_fly(ctx: Ctx, config: str = "") -> tuple[Relay, DaemonRun, Truth]:
 
 
 def row_link_loss_short(ctx: Ctx) -> Result:
-    """Telemetry gone 0.6 s (down only): longer than position_stale_s 0.3, shorter than PX4's
-    1 s offboard loss; the daemon's Hold still reaches PX4."""
+    """Telemetry gone 0.8 s (down only): longer than position_stale_s (0.5 here), and PX4 keeps
+    getting setpoints (no offboard loss of its own): a Hold can only be the daemon's."""
     px4 = ctx.px4
     relay, d, _ = _relay_fly(ctx)
     with px4.truth.record() as rec:
         t0 = px4.truth.truth().t_s
         relay.set_fault("down", blackhole=True)
-        px4.truth.sleep_sim(0.6)
+        px4.truth.sleep_sim(0.8)
         relay.clear()
         dt = reach_mode(px4, (HOLD,), t0, 1.0, rec)
     stays(px4, HOLD, 3.0, "after the link returned (no re-take)")
@@ -372,19 +390,19 @@ def _keeps_flying(ctx: Ctx, seconds: float, bound_m: float, **fault: Any) -> Res
 
 
 def row_delay_50ms(ctx: Ctx) -> Result:
-    return _keeps_flying(ctx, 8.0, 1.0, delay_s=0.05)
+    return _keeps_flying(ctx, 8.0, HOVER_TRUTH_M, delay_s=0.05)
 
 
 def row_packet_loss_20(ctx: Ctx) -> Result:
-    return _keeps_flying(ctx, 8.0, 1.0, drop_pct=20)
+    return _keeps_flying(ctx, 8.0, HOVER_TRUTH_M, drop_pct=20)
 
 
 def row_duplication_50(ctx: Ctx) -> Result:
-    return _keeps_flying(ctx, 8.0, 1.0, dup_pct=50)
+    return _keeps_flying(ctx, 8.0, HOVER_TRUTH_M, dup_pct=50)
 
 
 def row_reorder_20(ctx: Ctx) -> Result:
-    return _keeps_flying(ctx, 8.0, 1.0, reorder_pct=20)
+    return _keeps_flying(ctx, 8.0, HOVER_TRUTH_M, reorder_pct=20)
 
 
 def row_degraded_link(ctx: Ctx) -> Result:
@@ -401,7 +419,7 @@ def row_degraded_link(ctx: Ctx) -> Result:
         relay.set_fault("both", **fault)
         rec = stays(px4, OFFBOARD, 3.0, f"under {what}")
         devs.append(f"{what} {max(dist(s.pos_ned, hover.pos_ned) for s in rec):.2f} m")
-        hovered_within(rec, hover.pos_ned, 1.0)
+        hovered_within(rec, hover.pos_ned, HOVER_TRUTH_M)
     relay.clear()
     check(not failsafe_reasons(d), f"failsafe under a degraded link: {failsafe_reasons(d)}")
     check(alive(d)["state"] == "engaged", "not engaged after the degraded phases")
@@ -512,11 +530,11 @@ ROWS: tuple[Row, ...] = (
     Row("gcs_hold", "ground station switches to Hold", "`commander mode auto:loiter` in PX4 (what a GCS's DO_SET_MODE ends in)",
         "PX4 Hold; daemon released (vehicle_taken_over), not fought for 3 s", 1.0, row_gcs_hold),
     Row("gcs_posctl", "ground station switches to Position", "`commander mode posctl` in PX4",
-        "PX4 refuses POSCTL with no manual control input (no RC/joystick here): stays OFFBOARD, daemon keeps flying (within 1 m)", None, row_gcs_posctl),
+        "PX4 refuses POSCTL with no manual control input (no RC/joystick here): stays OFFBOARD, daemon keeps flying (within 1.5 m, truth)", None, row_gcs_posctl),
     Row("loop_stall", "event loop stalled 0.9 s", "loop_stall_s 0.4; SIGUSR1 -> time.sleep(0.9) inside the daemon's event loop (tests/px4/stall_probe.py)",
         "watchdog thread -> Hold during the stall (within 0.7 s of its start, before PX4's 1 s offboard loss could), loop_stalled; PX4 logs no failsafe; no re-take", 0.7, row_loop_stall),
-    Row("link_loss_short", "telemetry lost 0.6 s", "relay: PX4 -> daemon blackholed 0.6 s",
-        "position_stale -> Hold (PX4's 1 s offboard loss not reached); no re-take after", 1.0, row_link_loss_short),
+    Row("link_loss_short", "telemetry lost 0.8 s", "relay: PX4 -> daemon blackholed 0.8 s (setpoints still reach PX4)",
+        "position_stale (0.5 s) -> the daemon's Hold (PX4 has no offboard loss of its own here); no re-take after", 1.0, row_link_loss_short),
     Row("link_loss_long", "link lost both ways 5 s", "relay: both directions blackholed 5 s",
         "PX4's offboard loss -> Hold within COM_OF_LOSS_T + 0.5 s; link back: not re-taken", 1.5, row_link_loss_long),
     Row("heartbeat_loss", "heartbeats lost, telemetry flows", "relay: HEARTBEAT frames dropped PX4 -> daemon",
@@ -526,15 +544,15 @@ ROWS: tuple[Row, ...] = (
     Row("delay_200ms", "link delayed 200 ms each way", "relay: delay_s 0.2 both directions",
         "0.4 s round trip > link_latency_max_s 0.15: daemon failsafe -> Hold", 6.0, row_delay_200ms),
     Row("delay_50ms", "link delayed 50 ms each way", "relay: delay_s 0.05 both directions, 8 s",
-        "0.1 s round trip < 0.15: keeps flying OFFBOARD within 1 m (truth), no failsafe", None, row_delay_50ms),
+        "0.1 s round trip < 0.15: keeps flying OFFBOARD within 1.5 m (truth), no failsafe", None, row_delay_50ms),
     Row("packet_loss_20", "packet loss 20 %", "relay: drop_pct 20 both directions, 8 s",
-        "keeps flying OFFBOARD within 1 m, no failsafe (a 0.3 s gap needs ~12 losses in a row)", None, row_packet_loss_20),
+        "keeps flying OFFBOARD within 1.5 m (truth), no failsafe (a 0.5 s gap needs ~20 losses in a row)", None, row_packet_loss_20),
     Row("duplication_50", "datagrams duplicated 50 %", "relay: dup_pct 50 both directions, 8 s",
-        "keeps flying OFFBOARD within 1 m, no failsafe", None, row_duplication_50),
+        "keeps flying OFFBOARD within 1.5 m, no failsafe", None, row_duplication_50),
     Row("reorder_20", "datagrams reordered 20 %", "relay: reorder_pct 20 both directions (held back past the next), 8 s",
-        "keeps flying OFFBOARD within 1 m, no failsafe", None, row_reorder_20),
+        "keeps flying OFFBOARD within 1.5 m, no failsafe", None, row_reorder_20),
     Row("degraded_link", "loss, duplication, reordering, delay, then a cut", "relay, both ways, 3 s each: 20 % loss, 50 % dup, 20 % reorder, 50 ms delay; then blackholed 2 s",
-        "keeps flying OFFBOARD within 1 m through the four; the cut -> PX4's offboard loss Hold within COM_OF_LOSS_T + 0.5 s, not re-taken", 1.5, row_degraded_link),
+        "keeps flying OFFBOARD within 1.5 m through the four; the cut -> PX4's offboard loss Hold within COM_OF_LOSS_T + 0.5 s, not re-taken", 1.5, row_degraded_link),
     Row("battery_drain", "battery drained by PX4's simulator", "SIM_BAT_MIN_PCT 0, SIM_BAT_DRAIN 30 s in flight",
         "daemon battery_low (15 %) -> PX4 Land, landed and disarmed", 40.0, row_battery),
     Row("geofence", "the daemon's geofence breached", "fence north_m max 3 m ahead; `ctl velocity 1 0 0 --for 8`",
@@ -559,7 +577,7 @@ SIM_ONLY: dict[str, str] = {
     "reload_broken": "vehicle-independent (config reload); the sim row covers it",
     "disk_full_flight_log": "vehicle-independent (flight-log disk); the sim row covers it",
     "telemetry_delay_200ms": "flown here as delay_200ms (the relay delays each direction)",
-    "packet_loss_50": "50 % loss of ODOMETRY leaves 0.3 s gaps often enough that no single outcome holds; packet_loss_20 flown",
+    "packet_loss_50": "at 50 % a stale-position gap is a matter of chance (no single outcome); packet_loss_20 flown",
     "link_loss_short": "flown here (relay)",
     "link_loss_long": "flown here (relay)",
 }
@@ -568,7 +586,10 @@ SIM_ONLY: dict[str, str] = {
 def run_row(row: Row, px4: Px4Sitl, tmp: Path) -> Result:
     try:
         with context(px4, tmp) as ctx:
-            return row.run(ctx)
+            res = row.run(ctx)
+            if ctx.retried_takeoff:
+                res.detail += " (take-off before the fault retried once: engage_failed on the loaded host)"
+            return res
     except (RowFailed, AssertionError) as e:
         px4.mark_dirty(f"row {row.name} failed")
         return Result(False, None, str(e).splitlines()[0][:400])
