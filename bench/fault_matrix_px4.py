@@ -35,6 +35,19 @@ from tests.reliability.matrix_px4 import ROWS, SIM_ONLY, Result, Row, run_row  #
 DOC = os.path.join(ROOT, "docs", "RELIABILITY.md")
 PX4_START, PX4_END = "<!-- px4matrix:start -->", "<!-- px4matrix:end -->"
 PARAMS = {"COM_OBL_RC_ACT": 5}
+# Hand-written, kept through regeneration: what a failing or surprising row means.
+FINDINGS = (
+    "`delay_200ms` fails on real PX4 and passes on the sim: the daemon never gets a TIMESYNC round trip from "
+    "PX4 (PX4's answers carry target fields that MAVSDK 4.1 does not pass to the daemon's MavlinkDirect "
+    "subscription; docs/SIM_FIDELITY.md, Messages), so `link_latency` cannot trip; a 0.4 s round trip is "
+    "flown on 0.2 s old samples. A daemon finding, not fixed here (daemon/vehicle/link.py).",
+    "`arming_refused`: the refusal reaches the operator as MAVSDK's `COMMAND_DENIED`; PX4's own reason "
+    "(its STATUSTEXT, e.g. the failed pre-arm check) is not read by the daemon.",
+    "`gcs_posctl`: with no manual control input PX4 refuses POSCTL in flight (and takes it on the ground, "
+    "refusing to arm afterwards); the sim now does the same (daemon/sim/commander.py).",
+    "`battery_drain`: PX4's battery simulator never drops below SIM_BAT_MIN_PCT (50 % by default); the row "
+    "lowers it to 0. The daemon's battery_land_pct (15 %) acts before PX4's critical 7 %.",
+)
 
 
 def _cell(s: str) -> str:
@@ -74,6 +87,7 @@ def render(results: list[tuple[Row, Result]], wall_s: float, starts: int) -> str
         detail = r.detail + (f" [reasons: {', '.join(x for x in r.reasons if x)}]" if r.reasons else "")
         verdict = "pass" if r.passed else "**FAIL**"
         out.append(f"| `{row.name}`: {_cell(row.fault)} | {_cell(row.how)} | {_cell(row.expected)} | {bound} | {t} | {verdict} | {_cell(detail)} |")
+    out += ["", "### Findings", ""] + [f"- {f}" for f in FINDINGS]
     out += ["", "### Simulator rows not flown on real PX4", ""]
     out += [f"- `{name}`: {why}" for name, why in SIM_ONLY.items()]
     out += ["", PX4_END]

@@ -563,23 +563,21 @@ ROWS: tuple[Row, ...] = (
 
 # sim rows that real PX4 SITL cannot produce without changing PX4 (name: why)
 SIM_ONLY: dict[str, str] = {
-    "position_frozen": "EKF2 never repeats a sample with the same timestamp; the relay would have to rewrite ODOMETRY content",
-    "estimate_jump_reset": "needs an EKF2 reset on demand (the sim's estimate_jump); PX4 offers none from outside",
+    "position_frozen": "not flown: EKF2 does not repeat a timestamp; the relay would have to rewrite ODOMETRY's content (not built)",
+    "estimate_jump_reset": "not flown: needs an EKF2 reset on demand (the sim's estimate_jump); none tried from outside PX4",
     "estimate_small_reset": "as estimate_jump_reset",
     "estimate_jump_no_reset": "as estimate_jump_reset",
-    "estimate_invalid": "needs EKF2 to declare its position invalid in flight (GPS loss in SIH: SIM_GPS_USED/failure injection, not wired here)",
-    "pilot_rc_override": "no RC in SITL here (the rc override needs stick input through MANUAL_CONTROL / an RC)",
-    "offboard_refused": "PX4 does not refuse OFFBOARD while setpoints stream (injected at the daemon's vehicle boundary on the sim)",
-    "hold_refused": "PX4 does not refuse Hold with a valid position (vehicle boundary on the sim)",
-    "px4_reboot": "not flown here (PX4 `reboot` in SITL ends the process; the sim row restarts it on the same port)",
-    "motor_failure": "SIH takes no motor-failure injection in this build (SYS_FAILURE_EN / `failure motor` not wired to SIH)",
-    "strong_gust": "SIH has no wind input",
-    "reload_broken": "vehicle-independent (config reload); the sim row covers it",
-    "disk_full_flight_log": "vehicle-independent (flight-log disk); the sim row covers it",
+    "estimate_invalid": "not flown: needs EKF2 to declare its position invalid in flight (a GPS loss in SIH); not tried here",
+    "pilot_rc_override": "not flown: no RC in this SITL (the override needs stick input, an RC or MANUAL_CONTROL)",
+    "offboard_refused": "sim row injects at the daemon's vehicle boundary: PX4 does not refuse OFFBOARD while setpoints stream",
+    "hold_refused": "sim row injects at the daemon's vehicle boundary: PX4 does not refuse Hold with a valid position",
+    "px4_reboot": "not flown here (PX4 restarted under the daemon: a later addition)",
+    "motor_failure": "not flown: PX4's `failure motor` (SYS_FAILURE_EN) against SIH not tried here",
+    "strong_gust": "not flown: no wind injection into SIH tried here",
+    "reload_broken": "vehicle-independent (config reload): the sim row covers it",
+    "disk_full_flight_log": "vehicle-independent (flight-log disk): the sim row covers it",
     "telemetry_delay_200ms": "flown here as delay_200ms (the relay delays each direction)",
     "packet_loss_50": "at 50 % a stale-position gap is a matter of chance (no single outcome); packet_loss_20 flown",
-    "link_loss_short": "flown here (relay)",
-    "link_loss_long": "flown here (relay)",
 }
 
 
