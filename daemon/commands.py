@@ -41,7 +41,7 @@ from typing import Any, Union
 from daemon.config import ENGAGE_MODES, GeofenceConfig, LimitsConfig
 
 MAX_LINE_BYTES = 1 << 20  # used when no limits are given
-_PROFILE_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")
+_PROFILE_NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}")  # whole name: fullmatch
 _DEG = math.pi / 180.0
 
 
@@ -154,8 +154,29 @@ _NAME_OF = {cls: name for name, (cls, _) in COMMANDS.items()}
 # --- Parsing ---------------------------------------------------------------------------------
 
 
-def _reject_constant(name: str) -> Any:
-    raise RequestError(f"non-finite number {name} is not allowed")
+class _NonFinite:
+    """A NaN / Infinity / -Infinity literal, kept during decoding so the error can name where it
+    is (json's parse_constant does not know); never survives parse_request."""
+
+    __slots__ = ("text",)
+
+    def __init__(self, text: str) -> None:
+        self.text = text
+
+
+def _where_non_finite(req: Any) -> tuple[str, str] | None:
+    """(path, literal) of the first non-finite literal in the decoded request, breadth first
+    (iterative: the nesting can be as deep as the decoder allowed)."""
+    todo: list[tuple[str, Any]] = [("", req)]
+    while todo:
+        path, v = todo.pop(0)
+        if isinstance(v, _NonFinite):
+            return path, v.text
+        if isinstance(v, dict):
+            todo += [((f"{path}.{k[:64]}" if path else k[:64]), x) for k, x in v.items()]
+        elif isinstance(v, list):
+            todo += [(f"{path}[{i}]", x) for i, x in enumerate(v)]
+    return None
 
 
 def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
@@ -203,8 +224,14 @@ def parse_request(
     line = line.strip()
     if not line:
         raise RequestError("empty request; send a JSON object such as {\"cmd\": \"status\"}")
+    non_finite: list[_NonFinite] = []
+
+    def constant(text: str) -> _NonFinite:
+        non_finite.append(_NonFinite(text))
+        return non_finite[-1]
+
     try:
-        req = json.loads(line, parse_constant=_reject_constant, object_pairs_hook=_no_duplicates)
+        req = json.loads(line, parse_constant=constant, object_pairs_hook=_no_duplicates)
     except RequestError:
         raise
     except json.JSONDecodeError as exc:
@@ -213,6 +240,11 @@ def parse_request(
         raise RequestError("malformed JSON: nested too deeply") from None
     except ValueError as exc:  # e.g. an integer with more digits than Python converts
         raise RequestError(f"malformed JSON: {exc}") from None
+    if non_finite:  # rejected wherever it is, naming the field (the request's one fault)
+        path, text = _where_non_finite(req) or ("", non_finite[0].text)
+        cmd = req.get("cmd") if isinstance(req, dict) else None
+        prefix = f"{cmd}: " if isinstance(cmd, str) and cmd in COMMANDS else ""
+        raise RequestError(f"{prefix}{path or 'request'}: non-finite number {text} is not allowed")
     if not isinstance(req, dict):
         raise RequestError(f"request must be a JSON object, got {_jtype(req)}")
     if "cmd" not in req:
@@ -358,7 +390,7 @@ def _p_profile(a: _Args, limits: LimitsConfig, profiles: Collection[str] | None,
         raise RequestError("profile: missing field 'name'")
     if not isinstance(name, str):
         raise a.err("name", f"must be a string, got {_jtype(name)}")
-    if not _PROFILE_NAME_RE.match(name):
+    if not _PROFILE_NAME_RE.fullmatch(name):  # (match's $ would let a trailing newline through)
         raise a.err("name", "a profile name is letters, digits, _ and - (starting with a letter, at most 64)")
     if profiles is not None and name not in profiles:
         raise a.err("name", f"unknown profile {name!r}{_hint(name, profiles)}; known: {', '.join(sorted(profiles))}")
@@ -425,7 +457,7 @@ def _p_follow(a: _Args, limits: LimitsConfig, profiles: Any, geofence: Any) -> F
     vmax = limits.max_vertical_speed_m_s
     _in_range(a, "vd", vd, -vmax, vmax, "m/s")  # type: ignore[arg-type]
     acc = None
-    given = [k for k in ("an", "ae", "ad") if k in a.args]
+    given = [k for k in ("an", "ae", "ad") if a.args.get(k) is not None]  # null = absent, as everywhere
     if given:
         if len(given) != 3:
             raise a.err("an/ae/ad", "give all three acceleration components or none")

@@ -486,7 +486,12 @@ def main(args: argparse.Namespace) -> int:
         print(f"offboardd demo: --output-dir {args.output_dir}: {exc.strerror or exc}", file=sys.stderr)
         return 73  # EX_CANTCREAT
     pr = Progress(sys.stdout)
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM cleans up like Ctrl-C
+    # Our own handlers from the start, whatever dispositions we inherited: a demo started from a
+    # non-interactive shell's background job inherits SIGINT *ignored* (and Python then installs
+    # no KeyboardInterrupt handler), so Ctrl-C / kill -INT would not stop it. SIGTERM cleans up
+    # like Ctrl-C.
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
     workdir = tempfile.mkdtemp(prefix="offboardd-demo-")
     sim = None
     daemon: Daemon | None = None
@@ -549,7 +554,7 @@ def main(args: argparse.Namespace) -> int:
             if daemon is not None and rc not in (0, None):
                 pr.phase(f"note: the daemon exited with {rc} (log: {daemon.log_path})")
         finally:
-            signal.signal(signal.SIGINT, signal.default_int_handler)
+            signal.signal(signal.SIGINT, old_int if old_int is not None else signal.SIG_DFL)  # None: set outside Python
             signal.signal(signal.SIGTERM, old_term)
     if flight is not None:
         _outputs(out, flight, figures, args, pr, code)

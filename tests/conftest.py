@@ -1,1 +1,78 @@
-"""Shared test fixtures."""
+"""Shared test set-up: a per-run temp dir that must be empty when the run ends.
+
+Everything the tests, the simulators and the daemons they start put under the temp dir goes
+into one fresh directory per pytest run (``TMPDIR`` and ``tempfile.tempdir`` point at it, so
+child processes inherit it). When the run ends, the controller process (the only one under
+xdist, after every worker has finished) checks that nothing is left in it: a leftover is a
+test or a helper that does not clean up, and fails the run, naming the files. pytest's own
+``tmp_path`` base stays where pytest puts it (outside this directory: pytest manages and
+prunes it itself). Other engineers' runs on the same machine have their own directories, so
+they can neither make this check fail nor be deleted by it.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+import pytest
+
+_RUN_DIR_ENV = "OFFBOARDD_TEST_RUN_TMP"  # set by the controller, inherited by the xdist workers
+_LEFTOVERS_KEY = pytest.StashKey[list]()
+
+
+def _is_worker(config: pytest.Config) -> bool:
+    return hasattr(config, "workerinput")
+
+
+@pytest.hookimpl(trylast=True)  # after pytest's tmpdir plugin has set up its factory
+def pytest_configure(config: pytest.Config) -> None:
+    if _is_worker(config):
+        run_dir = os.environ.get(_RUN_DIR_ENV)
+        if run_dir:  # the controller made it; make sure this process's tempfile uses it too
+            tempfile.tempdir = run_dir
+        return
+    # pytest's basetemp first, while the temp dir is still the usual one: tmp_path stays out
+    # of the run dir (and xdist gives each worker a subdirectory of this basetemp)
+    factory = getattr(config, "_tmp_path_factory", None)
+    if factory is not None:
+        factory.getbasetemp()
+    run_dir = tempfile.mkdtemp(prefix="offboardd-run-")
+    os.environ[_RUN_DIR_ENV] = run_dir
+    os.environ["TMPDIR"] = run_dir
+    tempfile.tempdir = run_dir
+    config.stash[_LEFTOVERS_KEY] = []
+
+
+def _listing(root: str, limit: int = 40) -> list[str]:
+    out = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in sorted(dirnames + filenames):
+            out.append(os.path.relpath(os.path.join(dirpath, name), root))
+    return sorted(out)[:limit]
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    config = session.config
+    if _is_worker(config) or _LEFTOVERS_KEY not in config.stash:
+        return
+    run_dir = os.environ.get(_RUN_DIR_ENV, "")
+    if not run_dir or not os.path.isdir(run_dir):
+        return
+    left = _listing(run_dir)
+    if left:
+        config.stash[_LEFTOVERS_KEY] = left
+        if session.exitstatus == pytest.ExitCode.OK:
+            session.exitstatus = pytest.ExitCode.TESTS_FAILED
+    shutil.rmtree(run_dir, ignore_errors=True)  # reported above; do not leave it to the next run
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    left = config.stash.get(_LEFTOVERS_KEY, None)
+    if left:
+        terminalreporter.section("files left behind in the temp dir", sep="=", red=True, bold=True)
+        terminalreporter.write_line("FAILED: the run left these under its temp dir (a test or helper does not clean up):")
+        for name in left:
+            terminalreporter.write_line(f"  {name}")

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from daemon import commands as K
 from daemon.commands import RequestError, parse_request
 from daemon.config import GeofenceConfig, LimitsConfig
+from tests import protocol_spec as spec
 
 LIM = LimitsConfig()
 
@@ -244,22 +245,48 @@ def test_fuzz_json_objects_only_request_error(obj):
     _check_parse(json.dumps(obj))
 
 
-@settings(max_examples=300, deadline=None)
-@given(near_valid, st.sampled_from(["n", "e", "d", "vn", "ve", "vd", "alt_m", "roll", "throttle", "ttl_s"]),
-       st.sampled_from(["NaN", "Infinity", "-Infinity", "1e400", "\"1\"", "true", "null", "[]", "{}"]))
-def test_fuzz_a_bad_number_never_makes_a_command(obj, key, bad):
-    """Put a non-finite / wrong-typed value in a numeric argument: never a Command carrying it."""
-    _, allowed = K.COMMANDS[obj["cmd"]]
-    if key not in allowed:
-        return
-    obj = {k: v for k, v in obj.items() if k != key}
-    line = json.dumps(obj)[:-1] + f', "{key}": {bad}}}'
-    try:
-        cmd = parse_request(line, LIM)
-    except RequestError:
-        return
-    # only a null for an optional argument may pass, and then the field is None
-    assert bad == "null" and getattr(cmd, key) is None
+# --- properties against an independent description of the protocol (tests/protocol_spec.py) ----
+# The generators reach the checks: every request is valid, or valid except for exactly one fault,
+# for every command (the old fuzz above rejects almost everything early, for a missing field).
+
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec.valid_requests(LIM))
+def test_valid_request_of_every_command_is_accepted_carrying_exactly_its_values(case):
+    line = json.dumps(case.obj)
+    got = parse_request(line, LIM)  # a RequestError here is the failure
+    assert spec.same_command(got, case.cmd), (line, got, case.cmd)
+    assert isinstance(spec.judge(line, LIM), spec.Valid)  # the description agrees with itself
+
+
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec.one_fault_requests(LIM))
+def test_one_fault_is_rejected_naming_that_field(fault):
+    """Exactly one fault (non-finite, out of its limit, wrong type, missing, unknown field) in
+    an otherwise valid request of every command with arguments: rejected, naming the field."""
+    with pytest.raises(RequestError) as info:
+        cmd = parse_request(fault.line, LIM)
+        pytest.fail(f"{fault.kind} in {fault.field} accepted: {fault.line[:300]} -> {cmd}")
+    msg = str(info.value)
+    assert msg.startswith(f"{fault.command}: ") and fault.field in msg, (fault, msg)
+    assert isinstance(spec.judge(fault.line, LIM), spec.Invalid), fault  # the description rejects it too
+
+
+def test_one_fault_generator_covers_every_command_and_kind():
+    """The generator above reaches every (command, kind) it should: a generator that quietly
+    stopped producing, say, out-of-limit numbers for waypoints would make the property vacuous."""
+    seen: set[tuple[str, str]] = set()
+
+    @settings(max_examples=1500, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @given(spec.one_fault_requests(LIM))
+    def collect(fault):
+        seen.add((fault.command, fault.kind))
+
+    collect()
+    numeric = {"takeoff", "goto", "velocity", "sticks", "waypoints", "follow"}
+    want = {(c, k) for c in numeric for k in ("non_finite", "out_of_limit", "wrong_type", "unknown_field")}
+    want |= {(c, k) for c in ("engage", "profile") for k in ("wrong_value", "missing", "unknown_field")}
+    want |= {(c, "missing") for c in numeric - {"takeoff"}}
+    assert want <= seen, sorted(want - seen)
 
 
 ROUND_TRIP = st.one_of(

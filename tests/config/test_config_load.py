@@ -396,7 +396,7 @@ def test_check_config_dump_is_a_valid_config(tmp_path):
 
 def test_profiles_ship_inside_an_installed_package(tmp_path):
     """Build the package as setuptools does for a wheel (build_py) and load the built-ins from it."""
-    pytest.importorskip("setuptools", reason="needs setuptools in the test environment to build the package")
+    pytest.importorskip("setuptools", reason="needs setuptools in the venv to build the package: .venv/bin/pip install setuptools")
     src = tmp_path / "src"
     src.mkdir()
     for name in ("pyproject.toml", "README.md"):

@@ -109,7 +109,7 @@ def _is_png(path) -> bool:
 
 
 def test_plot_writes_a_png(real_log, tmp_path, monkeypatch, capsys):
-    pytest.importorskip("matplotlib")
+    import matplotlib  # noqa: F401 -- test extra: missing it fails, not skips
     monkeypatch.setenv("MPLBACKEND", "Agg")
     out = tmp_path / "flight.png"
     assert cli.main(["plot", str(real_log), "-o", str(out)]) == 0
@@ -141,7 +141,7 @@ def test_plot_without_matplotlib_is_a_clear_error(real_log, tmp_path, monkeypatc
 
 
 def test_replay_plot_writes_a_png(real_log, tmp_path, monkeypatch):
-    pytest.importorskip("matplotlib")
+    import matplotlib  # noqa: F401 -- test extra: missing it fails, not skips
     cfg = tmp_path / "c.yaml"
     cfg.write_text("profiles:\n  soft:\n    extends: px4_default\n    MPC_XY_VEL_P_ACC: 1.0\n")
     out = tmp_path / "replay.png"

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import pyulog  # test extra ('.[test]'): missing it fails the suite
 
 from daemon.control.params import ControlParams, to_px4
 from daemon.flightlog.reader import load_flight
@@ -16,7 +17,6 @@ from daemon.flightlog.recorder import FlightRecorder, TickTiming
 
 from .flightlog_helpers import ToyController, VehicleState, fly, script
 
-pyulog = pytest.importorskip("pyulog")
 
 N = 240  # ticks flown by conftest.fly
 

@@ -12,15 +12,15 @@ import math
 
 import numpy as np
 import pytest
+import pyulog  # test extra: missing it is a failure, not a skip
 
 from daemon.config import load_config
 from daemon.control.types import ControlInput, Land, Mode, Takeoff, VehicleState, Waypoints
 from daemon.flightlog.reader import load_flight
 from daemon.flightlog.recorder import FlightRecorder, TickTiming
 from daemon.flightlog.replay import replay, summary
+from daemon.sim import quad  # noqa: F401 -- our own module: an import error fails the file
 
-pytest.importorskip("daemon.sim.quad")
-pyulog = pytest.importorskip("pyulog")
 
 RATE_HZ = 50
 STEPS_PER_TICK = 5  # SimQuad steps 4 ms
@@ -105,7 +105,7 @@ def test_sim_flight_replays_bit_exact(sim_log):
 
 
 def test_sim_flight_plot(sim_log, tmp_path, monkeypatch):
-    pytest.importorskip("matplotlib")
+    import matplotlib  # noqa: F401 -- test extra: missing it fails
     from daemon import cli
 
     out = tmp_path / "sim.png"

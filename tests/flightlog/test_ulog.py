@@ -7,12 +7,12 @@ import math
 import struct
 
 import numpy as np
+import pyulog  # test extra ('.[test]'; our writer and reader never need it): missing it fails
 import pytest
 
 from daemon.flightlog import ulog
 from daemon.flightlog.ulog import Format, ULogError, ULogWriter, read_ulog
 
-pyulog = pytest.importorskip("pyulog")  # test extra; our writer and reader never need it
 
 FMT_A = Format.of("topic_a", "uint64_t timestamp;double[3] v;float f;int32_t i;uint8_t u;bool b;int16_t[2] s")
 FMT_B = Format.of("topic_b", "uint64_t timestamp;uint32_t n;char[8] label")

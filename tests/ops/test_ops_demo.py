@@ -52,11 +52,14 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _start_demo(tmp_path: Path, *args: str) -> subprocess.Popen:
+def _start_demo(tmp_path: Path, *args: str, sigint: int = signal.SIG_DFL) -> subprocess.Popen:
+    """The demo as its own process, with the SIGINT disposition it inherits set explicitly (not
+    whatever this test runner happens to have: a runner started as a background job of a
+    non-interactive shell has SIGINT ignored, and its children inherit that)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, "-m", "daemon", "demo", "--output-dir", str(tmp_path / "out"), "--no-plot", *args],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, sigint))
 
 
 def _read_until(proc: subprocess.Popen, text: str, wall_s: float) -> str:
@@ -77,8 +80,11 @@ def _read_until(proc: subprocess.Popen, text: str, wall_s: float) -> str:
 
 
 @pytest.mark.timeout(180)
-def test_ctrl_c_mid_flight_stops_the_sim_and_the_daemon(tmp_path):
-    demo = _start_demo(tmp_path)
+@pytest.mark.parametrize("inherited", ["sigint_default", "sigint_ignored"])
+def test_ctrl_c_mid_flight_stops_the_sim_and_the_daemon(tmp_path, inherited):
+    """Ctrl-C (SIGINT) mid-flight: exit 130, every process it started stopped. Also when the demo
+    was started with SIGINT ignored: it installs its own handler at start."""
+    demo = _start_demo(tmp_path, sigint=signal.SIG_IGN if inherited == "sigint_ignored" else signal.SIG_DFL)
     try:
         _read_until(demo, "take-off to", 90.0)
         kids = _children(demo.pid)
