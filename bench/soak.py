@@ -37,6 +37,7 @@ import math
 import os
 import random
 import re
+import shutil
 import signal
 import sys
 import tempfile
@@ -334,6 +335,7 @@ class Soak:
                     raw = f.read().decode(errors="replace")
         finally:
             self.sim.close()
+            shutil.rmtree(tmp, ignore_errors=True)  # the daemon's log was read above
         wall = time.monotonic() - t_start
         exc, reasons, bad_lines = 0, collections.Counter(), 0
         for line in raw.splitlines():

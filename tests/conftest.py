@@ -2,19 +2,26 @@
 
 Everything the tests, the simulators and the daemons they start put under the temp dir goes
 into one fresh directory per pytest run (``TMPDIR`` and ``tempfile.tempdir`` point at it, so
-child processes inherit it). When the run ends, the controller process (the only one under
+child processes inherit it; each xdist worker has its own subdirectory). When the run ends, the controller process (the only one under
 xdist, after every worker has finished) checks that nothing is left in it: a leftover is a
 test or a helper that does not clean up, and fails the run, naming the files. pytest's own
 ``tmp_path`` base stays where pytest puts it (outside this directory: pytest manages and
 prunes it itself). Other engineers' runs on the same machine have their own directories, so
 they can neither make this check fail nor be deleted by it.
+
+MAVSDK (the C++ library under every Vehicle, in-process or in an ``offboardd run`` process)
+makes a ``mavsdk-component-metadata-*`` cache directory in the temp dir for each instance and
+never removes it; the autouse fixture below removes the ones a test's MAVSDK instances made,
+after the test (its own worker's directory only, so a neighbour's live instance is not touched).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
 
 import pytest
 
@@ -30,8 +37,11 @@ def _is_worker(config: pytest.Config) -> bool:
 def pytest_configure(config: pytest.Config) -> None:
     if _is_worker(config):
         run_dir = os.environ.get(_RUN_DIR_ENV)
-        if run_dir:  # the controller made it; make sure this process's tempfile uses it too
-            tempfile.tempdir = run_dir
+        if run_dir:  # the controller made it: a subdirectory of it for this worker
+            mine = os.path.join(run_dir, config.workerinput["workerid"])
+            os.makedirs(mine, exist_ok=True)
+            os.environ["TMPDIR"] = mine
+            tempfile.tempdir = mine
         return
     # pytest's basetemp first, while the temp dir is still the usual one: tmp_path stays out
     # of the run dir (and xdist gives each worker a subdirectory of this basetemp)
@@ -53,10 +63,28 @@ def _listing(root: str, limit: int = 40) -> list[str]:
     return sorted(out)[:limit]
 
 
+_MAVSDK_CACHE = "mavsdk-component-metadata-"
+
+
+@pytest.fixture(autouse=True)
+def _remove_mavsdk_caches() -> Iterator[None]:
+    here = tempfile.gettempdir()
+    before = set(os.listdir(here))
+    yield
+    for name in set(os.listdir(here)) - before:
+        if name.startswith(_MAVSDK_CACHE):
+            shutil.rmtree(os.path.join(here, name), ignore_errors=True)
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     config = session.config
-    if _is_worker(config) or _LEFTOVERS_KEY not in config.stash:
+    if _is_worker(config):  # its subdirectory goes if empty; if not, the controller reports it
+        if os.environ.get(_RUN_DIR_ENV):
+            with contextlib.suppress(OSError):
+                os.rmdir(tempfile.gettempdir())
+        return
+    if _LEFTOVERS_KEY not in config.stash:
         return
     run_dir = os.environ.get(_RUN_DIR_ENV, "")
     if not run_dir or not os.path.isdir(run_dir):

@@ -15,6 +15,7 @@ Every wait is bounded.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
@@ -259,6 +260,8 @@ def start_sim(model: str = "sihsim_quadx", seed: int = 0, instant: bool = True,
         return SimHandle(proc, info, stderr_path)
     except BaseException:
         _kill_group(proc)
+        with contextlib.suppress(OSError):  # its tail is in the SimError already
+            os.unlink(stderr_path)
         raise
 
 

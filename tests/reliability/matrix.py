@@ -621,9 +621,14 @@ def _events(d: Any, name: str) -> list[dict[str, Any]]:
     return [e for e in d.log_events() if e.get("event") == name]
 
 
+def _in_temp_dir(go: Callable[[str], Result]) -> Result:
+    """Run a process row with a temp dir of its own (config, socket, log), removed after."""
+    with tempfile.TemporaryDirectory(prefix="offboardd-matrix-") as tmp:
+        return go(tmp)
+
+
 async def row_sigkill() -> Result:
-    def go() -> Result:
-        tmp = tempfile.mkdtemp(prefix="offboardd-matrix-")
+    def go(tmp: str) -> Result:
         with start_sim() as sim:
             with daemon_process(sim, tmp=tmp) as d:
                 tr = _proc_fly(sim, d)
@@ -655,12 +660,11 @@ async def row_sigkill() -> Result:
                 return Result(True, dt, f"PX4 offboard loss (COM_OBL_RC_ACT={sim.control.get_param('COM_OBL_RC_ACT')}) -> Hold; restarted daemon: {st['state']}, "
                               f"0 setpoints, 0 mode commands, vehicle in Hold moved {track2.max_dev_m:.2f} m", ("px4 offboard_lost",))
 
-    return await asyncio.to_thread(go)
+    return await asyncio.to_thread(_in_temp_dir, go)
 
 
 async def row_sigterm() -> Result:
-    def go() -> Result:
-        tmp = tempfile.mkdtemp(prefix="offboardd-matrix-")
+    def go(tmp: str) -> Result:
         with start_sim() as sim, daemon_process(sim, tmp=tmp) as d:
             tr = _proc_fly(sim, d)
             track = Track(p0=list(tr["pos_ned"]))
@@ -677,12 +681,11 @@ async def row_sigterm() -> Result:
             check(bool(_events(d, "shutdown_hold")), "no shutdown_hold event")
             return Result(True, dt, f"exit 0 after {took:.2f} s wall; Hold kept", ("shutdown_hold",))
 
-    return await asyncio.to_thread(go)
+    return await asyncio.to_thread(_in_temp_dir, go)
 
 
 async def row_reload_broken() -> Result:
-    def go() -> Result:
-        tmp = tempfile.mkdtemp(prefix="offboardd-matrix-")
+    def go(tmp: str) -> Result:
         with start_sim() as sim, daemon_process(sim, tmp=tmp) as d:
             tr = _proc_fly(sim, d)
             track = Track(p0=list(tr["pos_ned"]))
@@ -698,7 +701,7 @@ async def row_reload_broken() -> Result:
             check(d.proc.poll() is None, "daemon exited")
             return Result(True, None, f"rejected ({ev[-1].get('error', '')[:80]}); kept flying, dev {track.max_dev_m:.2f} m", ("reload_rejected",))
 
-    return await asyncio.to_thread(go)
+    return await asyncio.to_thread(_in_temp_dir, go)
 
 
 # ---------------------------------------------------------------------------- the table

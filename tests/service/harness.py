@@ -13,6 +13,7 @@ import contextlib
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -116,8 +117,7 @@ async def daemon_with_sim(config: str = "", params: dict[str, float] | None = No
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 10.0)
         await asyncio.to_thread(sim.close)
-        with contextlib.suppress(OSError):
-            os.rmdir(tmp)
+        shutil.rmtree(tmp, ignore_errors=True)  # the socket, if the app did not get to remove it
 
 
 # ---- subprocess daemon -------------------------------------------------------------------------
@@ -185,6 +185,9 @@ class DaemonProc:
 
 @contextlib.contextmanager
 def daemon_process(sim: SimHandle, config: str = "", tmp: str | None = None, env_extra: dict[str, str] | None = None) -> Any:
+    """``offboardd run`` as a process; its config, socket and log go in ``tmp`` (the caller's,
+    left as it is) or in a temp dir of its own, removed on the way out."""
+    own = tmp is None
     tmp = tmp or tempfile.mkdtemp(prefix="offboardd-test-")
     cfg_path = os.path.join(tmp, "offboardd.yaml")
     with open(cfg_path, "w") as f:
@@ -202,3 +205,5 @@ def daemon_process(sim: SimHandle, config: str = "", tmp: str | None = None, env
         yield d
     finally:
         d.kill()
+        if own:
+            shutil.rmtree(tmp, ignore_errors=True)
