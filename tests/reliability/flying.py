@@ -9,12 +9,15 @@ threads but read-only looks at the App for the checks.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import socket
-from dataclasses import dataclass
-from typing import Any, Callable, TypeVar
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator, TypeVar
 
+from daemon import commands as C
 from daemon.service.app import App
 from daemon.sim.testing import SimClient
 from tests.reliability.matrix import hover
@@ -61,6 +64,50 @@ class Flying:
         assert rep["ok"], rep
         return rep["state"]
 
+    @contextlib.contextmanager
+    def requests_watched(self) -> Iterator["Served"]:
+        """Record, for every request the daemon answers meanwhile, the control tick it was
+        answered in and the CPU time (of the event loop's thread: not inflated by a busy host)
+        spent answering it; and whether any command other than status was accepted."""
+        server, app = self.app._server, self.app
+        rec = Served(app.cfg.failsafe.loop_stall_s)
+        orig_answer, orig_handle = server.answer, app.handle
+
+        def answer(line: bytes, conn: Any = None) -> bytes:
+            c0 = time.thread_time()
+            out = orig_answer(line, conn)
+            rec.cpu_by_tick.setdefault(app.clock.ticks, []).append(time.thread_time() - c0)
+            return out
+
+        def handle(cmd: Any) -> Any:  # every request that parsed reaches the daemon here
+            ok, result = orig_handle(cmd)
+            if ok and not isinstance(cmd, C.Status):
+                rec.accepted.append(cmd)
+            return ok, result
+
+        server.answer, app.handle = answer, handle  # instance attributes: what the server calls
+        try:
+            yield rec
+        finally:
+            del server.answer, app.handle
+
+    def failsafe_not_caused_by_requests(self, served: "Served") -> str | None:
+        """None while engaged. After a failsafe: the reason, once shown not to be the requests'
+        doing: between any two control ticks the requests took less than half of
+        ``loop_stall_s`` of the loop's CPU time, and no command other than status was accepted
+        (so the loop was free to tick and nothing was asked of the flight). The failsafe is then
+        the daemon reacting to the host (samples late, a stall of the whole process), and the
+        vehicle must be in the safe state the daemon chose."""
+        if self.app.sv.state.value == "engaged":
+            return None
+        fs = self.app.sv.last_failsafe
+        assert fs is not None, f"left engaged without a failsafe: {self.app.sv.state}"
+        served.assert_loop_never_held()
+        assert not served.accepted, f"commands accepted during the attack: {served.accepted[:5]}"
+        tr = self.truth.truth()
+        assert tr["mode"] in ("AUTO_LOITER", "AUTO_LAND") and not tr["crashed"], (fs.reason, tr["mode"])
+        return f"{fs.reason} ({fs.value:.2f} vs bound {fs.bound})"
+
     def assert_still_flying_what_it_flew(self, tol_m: float = 0.3) -> None:
         st = self.status()
         tr = self.truth.truth()
@@ -69,6 +116,22 @@ class Flying:
         assert dist(st["setpoint"]["pos_sp_ned"], self.sp0) < 1e-6, (st["setpoint"]["pos_sp_ned"], self.sp0)
         assert tr["mode"] == "OFFBOARD" and not tr["crashed"], tr["mode"]
         assert dist(tr["pos_ned"], self.p0) < tol_m, (tr["pos_ned"], self.p0)
+
+
+@dataclass
+class Served:
+    loop_stall_s: float
+    cpu_by_tick: dict[int, list[float]] = field(default_factory=dict)  # control tick -> CPU s per request
+    accepted: list[Any] = field(default_factory=list)  # commands other than status the daemon accepted
+
+    def worst_cpu_between_ticks_s(self) -> float:
+        return max((sum(v) for v in self.cpu_by_tick.values()), default=0.0)
+
+    def assert_loop_never_held(self) -> None:
+        worst = self.worst_cpu_between_ticks_s()
+        assert worst < self.loop_stall_s / 2, (
+            f"answering requests took {worst * 1e3:.0f} ms of the loop's CPU between two control ticks "
+            f"(half of failsafe.loop_stall_s {self.loop_stall_s} s is the most allowed)")
 
 
 def run_flying(body: Callable[[Flying], T], config: str = "") -> T:

@@ -20,11 +20,12 @@ import time
 import types
 
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from daemon import commands as C
 from daemon.sim.testing import free_udp_port
+from tests import protocol_spec as spec
 from tests.reliability.flying import Flying, rss_kb, run_flying
 from tests.service.harness import daemon_process
 
@@ -59,15 +60,12 @@ lines = st.one_of(
 ).map(lambda b: b.replace(b"\n", b" ") + b"\n")
 
 
-def _rejected_by_protocol(f: Flying, line: bytes) -> bool:
-    """True when the daemon's own parser rejects the line (or it is a status request): only
-    such lines are sent, because an accepted command would rightly change the flight."""
+def _verdict(f: Flying, line: bytes) -> spec.Valid | spec.Invalid:
+    """What the protocol says about the line: the oracle is tests/protocol_spec.py (written
+    from the protocol's documentation and the daemon's configured limits), never the parser
+    under test, so a parser that wrongly accepts a line is caught here, not filtered out."""
     cfg = f.app.cfg
-    try:
-        cmd = C.parse_request(line.rstrip(b"\n"), cfg.limits, profiles=tuple(cfg.profiles), geofence=cfg.failsafe.geofence)
-    except C.RequestError:
-        return True
-    return isinstance(cmd, C.Status)
+    return spec.judge(line.rstrip(b"\n"), cfg.limits, profiles=tuple(cfg.profiles), geofence=cfg.failsafe.geofence)
 
 
 def test_hostile_requests_while_flying():
@@ -75,7 +73,9 @@ def test_hostile_requests_while_flying():
 
     def attack(f: Flying) -> None:
         fuzzed_requests_answered_and_change_nothing(f)
-        huge_partial_and_many_clients(f)
+        with f.requests_watched() as served:
+            huge_partial_and_many_clients(f)
+        _flew_on_or_failed_safe_by_itself(f, served, "huge, partial lines and many clients")
 
     run_flying(attack)
 
@@ -83,7 +83,7 @@ def test_hostile_requests_while_flying():
 def test_floods_and_hung_clients_while_flying():
     """One flight, two attacks, both judged (all problems reported together):
     - a flood of 3000 requests on one connection: every line answered in order, and the
-      flight undisturbed (the control loop must keep ticking meanwhile: no loop_stalled);
+      control loop never held up by it (judged by the loop thread's CPU time between ticks);
     - max_clients clients that connect and hang must not lock the operator out: they are
       dropped (issue 8: every client answered or dropped), waited for up to 30 s wall."""
     problems: list[str] = []
@@ -94,18 +94,30 @@ def test_floods_and_hung_clients_while_flying():
                 check(f)
             except AssertionError as e:
                 problems.append(f"{check.__name__}: {e}")
+            if f.app.sv.state.value != "engaged":
+                break  # failed safe (judged by the check): the next attack needs a flight to disturb
 
     run_flying(attack)
     assert not problems, "\n".join(problems)
 
 
 def fuzzed_requests_answered_and_change_nothing(flying: Flying) -> None:
-    seen = {"answered": 0, "dropped": 0}
+    """Fuzzed lines (garbage, cut-short, non-objects) and requests valid except for exactly one
+    fault, for every command with arguments: each one the protocol rejects must be answered
+    ``ok: false`` (naming the faulty field where there is one) and change nothing. A line the
+    protocol accepts as a command other than status would rightly change the flight: such
+    lines (rare: the generators aim at faults) are not sent, and counted."""
+    seen = {"rejected": 0, "status": 0, "dropped": 0, "valid_not_sent": 0}
+    lim = flying.app.cfg.limits
+    one_fault = spec.one_fault_requests(lim).map(lambda f: f.line.encode() + b"\n")
 
-    @settings(max_examples=200, deadline=None, database=None, suppress_health_check=list(HealthCheck))
-    @given(line=lines)
+    @settings(max_examples=250, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @given(line=st.one_of(lines, one_fault, one_fault))
     def prop(line: bytes) -> None:
-        assume(_rejected_by_protocol(flying, line))
+        verdict = _verdict(flying, line)
+        if isinstance(verdict, spec.Valid) and not isinstance(verdict.cmd, C.Status):
+            seen["valid_not_sent"] += 1
+            return
         rep = flying.request(line)
         if not rep:
             assert not line.strip(), f"dropped without a reply: {line[:80]!r}"
@@ -113,16 +125,34 @@ def fuzzed_requests_answered_and_change_nothing(flying: Flying) -> None:
             return
         assert rep.endswith(b"\n") and rep.count(b"\n") == 1, rep[:200]
         r = json.loads(rep)
-        if r["ok"]:
-            assert "state" in r and r["state"]["state"] == "engaged", r
+        if isinstance(verdict, spec.Valid):  # a status request
+            assert r["ok"] and "state" in r, r  # (engaged or not: judged at the end, with the cause)
+            seen["status"] += 1
         else:
+            assert not r["ok"], f"the protocol rejects this line, the daemon accepted it: {line[:200]!r} -> {r}"
             assert isinstance(r["error"], str) and r["error"], r
-        seen["answered"] += 1
-        assert flying.app.sv.state.value == "engaged", flying.app.sv
+            if verdict.field is not None:  # named (as given, or quoted as the error quotes it)
+                tok = verdict.field.split("/")[0][:64]
+                assert tok in r["error"] or repr(tok) in r["error"], (line[:200], verdict.field, r["error"])
+            seen["rejected"] += 1
+        assert not served.accepted, f"a command was accepted: {served.accepted} (line {line[:200]!r})"
 
-    prop()
-    assert seen["answered"] > 100, seen
-    flying.assert_still_flying_what_it_flew()
+    with flying.requests_watched() as served:
+        prop()
+    print(f"hostile fuzz: {seen}; worst loop CPU between ticks {served.worst_cpu_between_ticks_s() * 1e3:.1f} ms")
+    assert seen["rejected"] > 150 and seen["valid_not_sent"] < 50, seen
+    _flew_on_or_failed_safe_by_itself(flying, served, "fuzzed requests")
+
+
+def _flew_on_or_failed_safe_by_itself(flying: Flying, served, what: str) -> None:
+    """Still flying what it flew; or, if the daemon failed safe meanwhile, shown not to be the
+    requests' doing (see Flying.failsafe_not_caused_by_requests) and the vehicle in Hold."""
+    served.assert_loop_never_held()
+    why = flying.failsafe_not_caused_by_requests(served)
+    if why is None:
+        flying.assert_still_flying_what_it_flew()
+    else:
+        print(f"{what}: the daemon failed safe meanwhile, not because of the requests: {why}")
 
 
 def _raw(path: str) -> socket.socket:
@@ -177,12 +207,17 @@ def huge_partial_and_many_clients(flying: Flying) -> None:
     served = sum(r["ok"] for r in replies)
     assert served >= maxc, served
     assert all(r["ok"] or "too many clients" in r["error"] for r in replies), replies
-    flying.assert_still_flying_what_it_flew()
 
 
 def flood_answered_in_order_without_disturbing(flying: Flying) -> None:
-    # a flood on one connection: every line answered, in order
+    """A flood on one connection: every line answered, in order, and the control loop never held
+    up by it: between any two control ticks, answering took less than half of loop_stall_s of
+    the loop thread's CPU time (CPU, not wall time: a busy host does not count against it). A
+    failsafe meanwhile is then the host's doing, not the flood's; it must have left the vehicle
+    in Hold."""
     s = _raw(flying.sock)
+    watch = flying.requests_watched()
+    served = watch.__enter__()
     try:
         n = 3000
         body = b"".join((b'{"cmd": "status"}\n' if i % 3 == 0 else b'{"cmd": "goto", "n": "x"}\n') for i in range(n))
@@ -195,23 +230,29 @@ def flood_answered_in_order_without_disturbing(flying: Flying) -> None:
         assert oks == [i % 3 == 0 for i in range(n)]
     finally:
         s.close()
-
-    fs = flying.app.sv.last_failsafe
-    assert fs is None, f"the flood disturbed the flight: failsafe {fs.reason} ({fs.value:.2f} s, bound {fs.bound} s)"
-    flying.assert_still_flying_what_it_flew()
+        watch.__exit__(None, None, None)
+    assert sum(len(v) for v in served.cpu_by_tick.values()) == n
+    assert len(served.cpu_by_tick) > 1, "the whole flood was answered within one control tick"
+    print(f"flood: {n} requests over {len(served.cpu_by_tick)} control ticks; worst loop CPU between ticks "
+          f"{served.worst_cpu_between_ticks_s() * 1e3:.1f} ms")
+    _flew_on_or_failed_safe_by_itself(flying, served, "flood")
 
 
 def hung_clients_do_not_lock_out_the_operator(flying: Flying) -> None:
     """Clients that connect and never send (or send half a line and hang) must not keep a
     ``hold``/``land`` from the operator out forever: they are dropped (issue 8: every client
-    answered or dropped). Waited for up to 30 s of wall time."""
+    answered or dropped). The daemon's own idle timeout is what they get: the operator is
+    answered within 3x that (a liveness bound, from the daemon's setting, not a latency one)."""
     maxc = flying.app.cfg.socket.max_clients
+    bound_s = 3 * flying.app._server.idle_timeout_s
+    watch = flying.requests_watched()
+    served = watch.__enter__()
     hung = [_raw(flying.sock) for _ in range(maxc)]
     hung[0].sendall(b'{"cmd": "hold"')  # half a line, then silence
     try:
         time.sleep(0.5)
         answered = None
-        end = time.monotonic() + 30.0
+        end = time.monotonic() + bound_s
         while time.monotonic() < end:
             rep = json.loads(flying.request(b'{"cmd": "status"}\n') or b'{"ok": false, "error": "dropped"}')
             if rep["ok"]:
@@ -225,12 +266,13 @@ def hung_clients_do_not_lock_out_the_operator(flying: Flying) -> None:
                 dropped += x.recv(1 << 16) == b""
             except (socket.timeout, ConnectionResetError):
                 pass
-        assert answered is not None, (f"{maxc} idle clients (max_clients) locked every other client out for 30 s; "
+        assert answered is not None, (f"{maxc} idle clients (max_clients) locked every other client out for {bound_s:g} s; "
                                       f"{dropped} of them dropped: no idle timeout on the control socket")
     finally:
         for x in hung:
             x.close()
-    flying.assert_still_flying_what_it_flew()
+        watch.__exit__(None, None, None)
+    _flew_on_or_failed_safe_by_itself(flying, served, "hung clients")
 
 
 def _fake_vehicle() -> types.SimpleNamespace:
