@@ -77,11 +77,16 @@ class Harness:
         return await asyncio.to_thread(self.sim.control.inject, fault, **kw)
 
     async def until_state(self, pred: Callable[[App], bool], sim_timeout_s: float) -> None:
-        """Wait (bounded in sim time) until ``pred(app)``."""
+        """Wait until ``pred(app)``: bounded in sim time (a busy host does not fail it), with a
+        wall-clock backstop of 3x + 20 s like ``SimClient.wait_for`` (a sim whose clock stopped
+        must not hang the test)."""
         t0 = (await self.truth())["t_s"]
+        wall_end = time.monotonic() + 3.0 * sim_timeout_s + 20.0
         while not pred(self.app):
             tr = await self.truth()
-            assert tr["t_s"] - t0 < sim_timeout_s, f"daemon condition not met in {sim_timeout_s} s sim; state={self.app.sv.as_dict()} truth mode={tr['mode']}"
+            assert tr["t_s"] - t0 < sim_timeout_s and time.monotonic() < wall_end, (
+                f"daemon condition not met in {sim_timeout_s} s sim (sim clock {tr['t_s'] - t0:.2f} s on); "
+                f"state={self.app.sv.as_dict()} truth mode={tr['mode']}")
             await asyncio.sleep(0.05)
 
     async def takeoff(self, alt_m: float = 2.0) -> dict[str, Any]:

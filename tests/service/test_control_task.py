@@ -6,7 +6,6 @@ import asyncio
 import collections
 import math
 import sys
-import threading
 import time
 
 import pytest
@@ -50,23 +49,44 @@ def test_p99():
     assert p99([1.0] * 98 + [100.0, 100.0]) == 100.0
 
 
+def _beat_for(wd: Watchdog, n: int, every_s: float) -> tuple[float, float]:
+    """Beat n times; the longest gap between beats and the time since the last one, by this
+    thread's own clock reads (a busy host may deschedule it: that is a real stall)."""
+    last = time.monotonic()
+    worst = 0.0
+    for _ in range(n):
+        now = time.monotonic()
+        worst = max(worst, now - last)
+        wd.beat()
+        last = now
+        time.sleep(every_s)
+    return worst, time.monotonic() - last
+
+
 def test_watchdog_trips_once_per_stall_only_when_armed():
-    tripped = []
+    stall_s = 0.3
+    tripped: list[float] = []
     armed = [True]
-    wd = Watchdog(0.3, lambda s: tripped.append(s), lambda: armed[0], poll_s=0.005)  # 0.3 s: no false trip on a busy host
+    wd = Watchdog(stall_s, lambda s: tripped.append(s), lambda: armed[0], poll_s=0.005)
     wd.start()
     try:
-        # beating: no trip
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
-            wd.beat()
-            time.sleep(0.005)
-        assert not tripped
-        # a stall: one trip, reported once to the loop
-        done = threading.Event()
-        while not tripped and not done.wait(0.01):
-            pass
-        assert len(tripped) == 1 and tripped[0] > 0.3
+        # beating: no trip. Judged by the beats' own timestamps: a round in which this thread was
+        # itself held up for stall_s (a loaded host) cannot judge "no trip" and is flown again
+        for _ in range(5):
+            tripped.clear()
+            worst, since_last = _beat_for(wd, 100, 0.005)
+            n = len(tripped)
+            if worst + since_last < stall_s:
+                assert n == 0, f"tripped {tripped} while beating at most {worst * 1e3:.0f} ms apart (bound {stall_s} s)"
+                break
+        else:
+            pytest.fail("5 rounds of beating were all held up for the stall bound: cannot judge")
+        wd.take()
+        # a stall: one trip, reported once to the loop (the wait is bounded: 10 s)
+        end = time.monotonic() + 10.0
+        while not tripped and time.monotonic() < end:
+            time.sleep(0.01)
+        assert len(tripped) == 1 and tripped[0] > stall_s, tripped
         time.sleep(0.4)
         assert len(tripped) == 1, "latched until the loop beats again"
         assert wd.take() is not None and wd.take() is None

@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import time
 
 import pytest
 
@@ -158,15 +157,20 @@ def test_loop_stall_detected_then_estimate_invalid_lands():
         async with daemon_with_sim() as h:
             await h.takeoff(2.0)
             assert (await h.truth())["mode"] == "OFFBOARD"
+            stall_s = h.app.cfg.failsafe.loop_stall_s
             t0 = (await h.truth())["t_s"]
-            time.sleep(0.5)  # the event loop is blocked: no tick, MAVSDK would re-send the last setpoint
+            # Block the event loop (what a bug or a blocking call does: no tick, and MAVSDK would
+            # re-send the last setpoint by itself for ever) until the vehicle is in Hold. The
+            # watchdog (a thread) must get it there while the loop is still blocked: the wait
+            # below is on this very thread, so the loop cannot come back first (event order, not
+            # a wall-clock race). Bounded on the SIM clock: loop_stall_s plus 1 s for the mode
+            # command's round trip (without the watchdog nothing would ever switch).
+            blocked = h.sim.control.wait_for(lambda t: t["mode"] == HOLD, stall_s + 1.0)
             await asyncio.sleep(0)
-            tr = await h.wait_truth(lambda t: t["mode"] == HOLD, 2.0)
-            # the watchdog acted during the stall (a thread), not when the loop came back
             events, _ = await asyncio.to_thread(h.sim.control.events)
             hold_t = min(e["t_s"] for e in events if e.get("event") == "mode" and e.get("nav") == HOLD and e["t_s"] >= t0)
-            print(f"fs_times loop_stall: Hold {hold_t - t0:.2f} s sim after the last tick (stall 0.5 s, bound {h.app.cfg.failsafe.loop_stall_s} s)")
-            assert hold_t - t0 < 0.5
+            print(f"fs_times loop_stall: Hold {hold_t - t0:.2f} s sim after the last tick (bound loop_stall_s {stall_s} s + 1 s)")
+            assert blocked["mode"] == HOLD and hold_t - t0 <= stall_s + 1.0
             await h.until_state(lambda a: a.sv.state == S.State.FAILSAFE, 2.0)
             assert h.app.sv.last_failsafe.reason == "loop_stalled"
             assert h.app.watchdog.trips == 1

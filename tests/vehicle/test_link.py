@@ -95,9 +95,22 @@ def test_newest_sample_only_after_a_stall():
             try:
                 assert await _until(lambda: v.snapshot().odom is not None)
                 px4.pos = (5.0, 0.0, -1.0)
-                time.sleep(0.5)  # block the event loop: samples keep arriving meanwhile
+                t_block = time.monotonic() - px4.t0  # on the fake vehicle's clock
+                # Block the event loop (no await below) until the boundary holds a sample the
+                # vehicle sent 0.3 s into the block: samples must keep arriving without the loop
+                # (MAVSDK's thread stores them), and the snapshot is the newest, not a backlog.
+                # Judged by the samples' own timestamps; the wall bound only ends a broken run.
+                end = time.monotonic() + 15.0
                 s = v.snapshot()
-                assert np.allclose(s.odom.pos_ned, (5.0, 0.0, -1.0)) and s.odom_age_s < 0.1
+                while (s.odom is None or s.odom.t_s < t_block + 0.3) and time.monotonic() < end:
+                    time.sleep(0.01)
+                    s = v.snapshot()
+                assert s.odom is not None and s.odom.t_s >= t_block + 0.3, (
+                    f"no sample newer than the block's start arrived while the loop was blocked: {s.odom}")
+                assert np.allclose(s.odom.pos_ned, (5.0, 0.0, -1.0))
+                # its age is from its arrival, which cannot be before the vehicle sent it
+                age_by_vehicle = (s.now_mono - px4.t0) - s.odom.t_s
+                assert 0.0 <= s.odom_age_s <= age_by_vehicle + 1e-3, (s.odom_age_s, age_by_vehicle)
             finally:
                 await v.close()
 
@@ -212,9 +225,12 @@ def test_unused_streams_off_and_attitude_from_odometry():
                 assert _interval_requests(px4, 331) == [pytest.approx(20000)]
                 # the attitude is ODOMETRY's (the fake also sends ATTITUDE_QUATERNION: the newer wins)
                 px4.attitude_quaternion_on = False
-                await asyncio.sleep(0.3)
+                t_off = time.monotonic() - px4.t0  # the fake's clock
+                # judged by the samples' timestamps: once ODOMETRY sent after the switch-off has
+                # arrived, the attitude is that sample's (same time), not the stopped stream's
+                assert await _until(lambda: v.snapshot().odom.t_s > t_off + 0.1, timeout_s=15.0)
                 s = v.snapshot()
-                assert s.att_age_s < 0.2 and s.att_age_s == pytest.approx(s.odom_age_s)
+                assert s.att_t_s == pytest.approx(s.odom.t_s) and s.att_age_s == pytest.approx(s.odom_age_s)
                 assert np.allclose(s.q_ned_frd, (1.0, 0.0, 0.0, 0.0))
 
     run(main())
