@@ -24,6 +24,12 @@ Arguments, per command (``?`` = optional):
   sticks      roll, pitch, yaw in [-1, 1], throttle in [0, 1]
   waypoints   points: [[n, e, d] or [n, e, d, yaw_rad|null], ...], cruise_speed_m_s?, acceptance_radius_m?
   follow      n, e, d, vn, ve, vd, offset?: [n, e, d], an?, ae?, ad? (all three or none)
+  outcome     id                            (what became of an accepted command, see below)
+
+Outcomes: an accepted takeoff, engage, land, goto, waypoints or release comes back with
+``state["command"] = {"id": N, "cmd": ..., "outcome": "pending"}``. ``{"cmd": "outcome", "id": N}``
+answers ``{"ok": true, "state": {"id", "cmd", "outcome": pending|succeeded|failed, "reason",
+"progress", "elapsed_s"}}``: the daemon judges each command until it has taken effect or failed.
 """
 
 from __future__ import annotations
@@ -131,7 +137,12 @@ class FollowCmd:
     acc_ned: tuple[float, float, float] | None = None  # the target's acceleration, fed forward
 
 
-Command = Union[Status, Engage, Takeoff, Goto, Velocity, Hold, Land, Release, Profile, SticksCmd, WaypointsCmd, FollowCmd]
+@dataclass(frozen=True)
+class OutcomeQuery:
+    id: int  # as returned in state["command"]["id"] when the command was accepted
+
+
+Command = Union[Status, OutcomeQuery, Engage, Takeoff, Goto, Velocity, Hold, Land, Release, Profile, SticksCmd, WaypointsCmd, FollowCmd]
 
 # name on the wire -> (class, allowed argument names)
 COMMANDS: dict[str, tuple[type, tuple[str, ...]]] = {
@@ -147,6 +158,7 @@ COMMANDS: dict[str, tuple[type, tuple[str, ...]]] = {
     "sticks": (SticksCmd, ("roll", "pitch", "yaw", "throttle")),
     "waypoints": (WaypointsCmd, ("points", "cruise_speed_m_s", "acceptance_radius_m")),
     "follow": (FollowCmd, ("n", "e", "d", "vn", "ve", "vd", "offset", "an", "ae", "ad")),
+    "outcome": (OutcomeQuery, ("id",)),
 }
 _NAME_OF = {cls: name for name, (cls, _) in COMMANDS.items()}
 
@@ -436,8 +448,20 @@ def _p_follow(a: _Args, limits: LimitsConfig, profiles: Any, geofence: Any) -> F
     return FollowCmd(n, e, d, vn, ve, vd, offset, acc)  # type: ignore[arg-type]
 
 
+def _p_outcome(a: _Args, limits: LimitsConfig, profiles: Any, geofence: Any) -> OutcomeQuery:
+    v = a.args.get("id")
+    if v is None:
+        raise RequestError("outcome: missing field 'id'")
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise a.err("id", f"must be an integer, got {_jtype(v)}")
+    if not 1 <= v <= 2**53:
+        raise a.err("id", f"{v} is not a command id (ids start at 1)")
+    return OutcomeQuery(v)
+
+
 _PARSERS = {
     "status": _p_none(Status),
+    "outcome": _p_outcome,
     "engage": _p_engage,
     "takeoff": _p_takeoff,
     "goto": _p_goto,
@@ -558,7 +582,7 @@ def decode_reply(line: bytes | str) -> dict[str, Any]:
 
 
 __all__ = [
-    "RequestError", "Command", "Status", "Engage", "Takeoff", "Goto", "Velocity", "Hold", "Land", "Release",
+    "RequestError", "Command", "Status", "OutcomeQuery", "Engage", "Takeoff", "Goto", "Velocity", "Hold", "Land", "Release",
     "Profile", "SticksCmd", "WaypointsCmd", "FollowCmd", "COMMANDS", "parse_request", "command_name",
     "to_request", "encode_request", "check_against_position", "encode_ok", "encode_error", "decode_reply", "to_jsonable", "MAX_LINE_BYTES",
 ]

@@ -53,8 +53,24 @@ waypoint files (yaw in degrees, optional; positions NED metres):
         `points:` and optional `cruise_speed_m_s:` and `acceptance_radius_m:`
   CSV:  (*.csv) rows n,e,d[,yaw_deg]; a header row and lines starting with # are skipped
 
-ctl exit status: 0 accepted, 1 rejected by the daemon, 64 usage, 65 bad waypoint file,
+outcomes: takeoff, engage, land, goto, waypoints and release wait until the action has taken
+effect (engaged; engaged and climbing; landed and disarmed; arrived; released to PX4's Hold) or
+failed, showing one line of progress on a terminal, and print what happened:
+  $ offboardd ctl takeoff 3
+  ok takeoff: engaged and climbing (0.5 m up, target 3.0 m) [4.1 s]
+  $ offboardd ctl takeoff 3          # too early: PX4's own words
+  offboardd ctl: takeoff refused: engage AUTO: PX4 is not ready to arm: Navigation error: No valid position estimate
+--timeout S bounds the wait (defaults: engage 20, takeoff 60, release 20, land 120, goto 120,
+waypoints 600 s; the command goes on in the daemon after a timeout). --no-wait prints the
+acceptance (`ok state=... id=N`) and returns at once. --json prints the result as one object.
+
+ctl exit status: 0 done (or accepted, with --no-wait and for the other commands), 1 refused by
+the daemon, failed, or no outcome within the timeout, 64 usage, 65 bad waypoint file,
 69 daemon not reachable (not running, no permission, or no reply)."""
+
+WAIT_S = {"engage": 20.0, "takeoff": 60.0, "release": 20.0, "land": 120.0, "goto": 120.0, "waypoints": 600.0}
+POLL_S = 0.2
+REPLY_TIMEOUT_S = 5.0
 
 MAX_REPLY_BYTES = 64 << 20
 _ARG_HELP = {
@@ -132,7 +148,8 @@ def _mode(text: str) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--socket", metavar="PATH", help="control socket of the daemon")
     parser.add_argument("--instance", metavar="N", help="talk to offboardd@N (socket /run/offboardd-N/offboardd.sock)")
-    parser.add_argument("--timeout", type=_positive, default=5.0, metavar="S", help="reply timeout (default 5 s)")
+    parser.add_argument("--timeout", type=_positive, default=None, metavar="S",
+                        help="reply timeout (default 5 s); for a command that waits, how long to wait for its outcome")
     sub = parser.add_subparsers(dest="ctl_command", metavar="COMMAND", required=True,
                                 parser_class=type(parser))
 
@@ -181,6 +198,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         p.add_argument(name, type=_finite, metavar=name.upper(), help="target " + _ARG_HELP[name])
     p.add_argument("--offset", type=_finite, nargs=3, metavar=("N", "E", "D"), help="offset from the target, m")
     p.add_argument("--acc", type=_finite, nargs=3, metavar=("AN", "AE", "AD"), help="the target's acceleration, m/s^2 (fed forward)")
+    _add_wait_options(sub)
 
 
 # --- waypoint files --------------------------------------------------------------------------
@@ -334,6 +352,18 @@ def build_request(args: argparse.Namespace) -> dict[str, Any]:
     raise AssertionError(c)
 
 
+def _add_wait_options(sub: Any) -> None:
+    """--json on every command, and --no-wait / --timeout on those that wait for their outcome."""
+    for name, p in sub.choices.items():
+        if name == "status":
+            continue
+        p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+        if name in WAIT_S:
+            p.add_argument("--no-wait", action="store_true", help="return once accepted (do not wait for the outcome)")
+            p.add_argument("--timeout", dest="wait_timeout", type=_positive, default=None, metavar="S",
+                           help=f"wait at most S seconds for the outcome (default {WAIT_S[name]:g})")
+
+
 def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.3f}"
@@ -377,7 +407,7 @@ def _watch(path: str, args: argparse.Namespace) -> int:
     try:
         while True:
             try:
-                rep = request(path, {"cmd": "status"}, args.timeout)
+                rep = request(path, {"cmd": "status"}, args.timeout or REPLY_TIMEOUT_S)
             except DaemonUnreachable as exc:
                 if first:
                     print(f"offboardd ctl: {exc}", file=sys.stderr)
@@ -401,6 +431,91 @@ def _watch(path: str, args: argparse.Namespace) -> int:
         return exitcodes.OK
 
 
+class _Conn:
+    """One connection kept open for polling (one JSON line out, one back, as often as needed)."""
+
+    def __init__(self, path: str, timeout_s: float) -> None:
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.settimeout(timeout_s)
+        self.buf = b""
+        try:
+            self.sock.connect(path)
+        except OSError as exc:
+            self.sock.close()
+            raise DaemonUnreachable(f"cannot talk to {path}: {exc.strerror or exc}") from None
+
+    def ask(self, req: Mapping[str, Any]) -> dict[str, Any]:
+        try:
+            self.sock.sendall(encode_request(req))
+            while b"\n" not in self.buf:
+                chunk = self.sock.recv(65536)
+                if not chunk:
+                    raise DaemonUnreachable(f"the daemon at {self.path} closed the connection")
+                self.buf += chunk
+                if len(self.buf) > MAX_REPLY_BYTES:
+                    raise DaemonUnreachable(f"reply from {self.path} longer than {MAX_REPLY_BYTES} bytes")
+        except socket.timeout:
+            raise DaemonUnreachable(f"no reply from {self.path}") from None
+        except OSError as exc:
+            raise DaemonUnreachable(f"cannot talk to {self.path}: {exc.strerror or exc}") from None
+        line, _, self.buf = self.buf.partition(b"\n")
+        try:
+            return decode_reply(line)
+        except ValueError as exc:
+            raise DaemonUnreachable(f"{self.path}: {exc}") from None
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _print_result(args: argparse.Namespace, res: dict[str, Any]) -> int:
+    """The final word on a command: one line (or one JSON object); the exit status."""
+    ok = res["outcome"] in ("succeeded", "accepted")
+    if getattr(args, "json", False):
+        print(json.dumps(res))
+    elif ok:
+        print(f"ok {res['cmd']}: {res['reason']} [{res['elapsed_s']:.1f} s]")
+    elif res["outcome"] == "timeout":
+        print(f"offboardd ctl: {res['cmd']}: {res['reason']}", file=sys.stderr)
+    else:
+        print(f"offboardd ctl: {res['cmd']} {res['outcome']}: {res['reason']}"
+              + (f" [{res['elapsed_s']:.1f} s]" if res.get("elapsed_s") else ""), file=sys.stderr)
+    return exitcodes.OK if ok else exitcodes.FAILURE
+
+
+def wait_outcome(path: str, cmd: str, cid: int, timeout_s: float, progress: bool) -> dict[str, Any]:
+    """Poll the daemon for command ``cid`` until it succeeded or failed or ``timeout_s`` passed.
+    Returns {cmd, id, outcome, reason, progress, elapsed_s}; raises DaemonUnreachable."""
+    t0 = time.monotonic()
+    conn = _Conn(path, REPLY_TIMEOUT_S)
+    last: dict[str, Any] = {"progress": "accepted", "elapsed_s": 0.0}
+    shown = False
+    try:
+        while True:
+            rep = conn.ask({"cmd": "outcome", "id": cid})
+            if not rep["ok"]:
+                raise DaemonUnreachable(f"the daemon lost track of command {cid}: {rep['error']}")
+            last = rep["state"]
+            if last["outcome"] != "pending":
+                return {"cmd": cmd, "id": cid, **{k: last.get(k) for k in ("outcome", "reason", "progress", "elapsed_s")}}
+            waited = time.monotonic() - t0
+            if progress:
+                sys.stdout.write(f"\r\x1b[K{cmd} #{cid}: {last['progress']} ({last['elapsed_s']:.1f} s)")
+                sys.stdout.flush()
+                shown = True
+            if waited >= timeout_s:
+                return {"cmd": cmd, "id": cid, "outcome": "timeout", "progress": last.get("progress"), "elapsed_s": last.get("elapsed_s"),
+                        "reason": f"no outcome within {timeout_s:g} s (last: {last.get('progress')}); the daemon goes on with it: "
+                                  f"see `offboardd ctl status`"}
+            time.sleep(min(POLL_S, max(0.0, timeout_s - waited)))
+    finally:
+        conn.close()
+        if shown:
+            sys.stdout.write("\r\x1b[K")
+            sys.stdout.flush()
+
+
 def main(args: argparse.Namespace) -> int:
     path = resolve_socket(args)
     if args.ctl_command == "status" and args.watch:
@@ -410,20 +525,44 @@ def main(args: argparse.Namespace) -> int:
     except WaypointFileError as exc:
         print(f"offboardd ctl: {exc}", file=sys.stderr)
         return exitcodes.DATAERR
+    reply_timeout = args.timeout or REPLY_TIMEOUT_S
     try:
-        rep = request(path, req, args.timeout)
+        rep = request(path, req, min(reply_timeout, REPLY_TIMEOUT_S) if args.ctl_command in WAIT_S else reply_timeout)
     except DaemonUnreachable as exc:
         print(f"offboardd ctl: {exc}", file=sys.stderr)
         return exitcodes.UNAVAILABLE
+    as_json = getattr(args, "json", False)
+    c = args.ctl_command
     if not rep["ok"]:
-        print(f"offboardd ctl: rejected: {rep['error']}", file=sys.stderr)
+        if as_json and c != "status":
+            print(json.dumps({"ok": False, "cmd": c, "outcome": "refused", "reason": rep["error"]}))
+        else:
+            print(f"offboardd ctl: {c} refused: {rep['error']}" if c in WAIT_S else f"offboardd ctl: rejected: {rep['error']}", file=sys.stderr)
         return exitcodes.FAILURE
     state = rep.get("state")
-    if args.ctl_command == "status":
+    if c == "status":
         if args.json:
             print(json.dumps(state, indent=2))
         else:
             print(format_state(state))
-    else:
-        print(("ok " + _short(state)).rstrip())
-    return exitcodes.OK
+        return exitcodes.OK
+    command = state.get("command") if isinstance(state, Mapping) else None
+    if c not in WAIT_S or args.no_wait:
+        if as_json:
+            print(json.dumps({"ok": True, "cmd": c, "outcome": "accepted", "id": command.get("id") if command else None, "state": state}))
+        else:
+            print(("ok " + _short(state) + (f" id={command['id']}" if command else "")).rstrip())
+        return exitcodes.OK
+    if not isinstance(command, Mapping) or not isinstance(command.get("id"), int):
+        print(f"offboardd ctl: {c}: accepted, but this daemon does not report outcomes (use --no-wait)", file=sys.stderr)
+        return exitcodes.FAILURE
+    timeout = args.wait_timeout or args.timeout or WAIT_S[c]
+    try:
+        res = wait_outcome(path, c, command["id"], timeout, progress=sys.stdout.isatty() and not as_json)
+    except DaemonUnreachable as exc:
+        print(f"offboardd ctl: {c}: accepted (id {command['id']}), then: {exc}", file=sys.stderr)
+        return exitcodes.UNAVAILABLE
+    except KeyboardInterrupt:
+        print(f"offboardd ctl: {c}: stopped waiting; the daemon goes on with it (id {command['id']})", file=sys.stderr)
+        return 130
+    return _print_result(args, {"ok": res["outcome"] == "succeeded", **res})

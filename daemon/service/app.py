@@ -39,6 +39,8 @@ from daemon.control.types import (
     VehicleState,
     Waypoints,
 )
+from daemon.service import notice as N
+from daemon.service import outcome as O
 from daemon.service import supervisor as S
 from daemon.service.control_task import LoopClock, Watchdog, control_dt
 from daemon.service.timer import DeadlineTimer
@@ -48,6 +50,7 @@ from daemon.vehicle.link import CommandError, LinkConfig, Vehicle, check_vehicle
 log = structlog.get_logger("offboardd")
 
 CENTRE = Sticks(0.0, 0.0, 0.0, 0.5)
+ARM_TEXT_WAIT_S = 0.3  # after a refused arm, how long PX4's reason may still take to arrive
 STREAM_BEFORE_START_S = 1.0  # PX4 wants the setpoint stream for about a second before OFFBOARD
 JUMP_CHECK_MAX_DT_S = 0.5  # beyond this gap between samples the velocity no longer predicts the position
 
@@ -155,6 +158,14 @@ class App:
         self.rc_map = rc_map_from_config(cfg, {})
         self.exit_code = 0
         self.recorder = from_log_config(cfg.log)  # ULog per engaged flight (None: off)
+        # command outcomes: every accepted command that changes what is flown gets an id; the
+        # tracked ones (outcome.TRACKED) are judged every tick until they succeed or fail
+        self.book = O.Book()
+        self._source_owner: tuple[int, str, float] | None = None  # (id, name, when) of the command whose source is flown
+        self._law_mono = -math.inf  # when the law last ran on a new estimate
+        self.last_refused: dict[str, Any] | None = None
+        self.last_failed: dict[str, Any] | None = None
+        self._gcs_budget = N.Budget()
 
     # ------------------------------------------------------------------ lifecycle
     async def run(self) -> int:
@@ -313,6 +324,7 @@ class App:
                         compute_s=time.monotonic() - t_c, pos_arrival_s=now - snap.odom_age_s, att_arrival_s=now - snap.att_age_s,
                         overruns=self.clock.overruns), vehicle_mode=snap.flight_mode)
                 self._out_fresh = out
+                self._law_mono = now
                 self.clock.state_age_s.append(snap.odom_age_s)
                 self.computed += 1
             else:
@@ -322,6 +334,7 @@ class App:
                 self.last_out = out
         obs = self._observation(snap, state, out, finite, now)
         self._apply(S.step(self.sv, S.Tick(obs), now), now)
+        self._judge_outcomes(now)
 
         # the setpoint goes out last, and only if we still command after this tick's decisions
         self._commanding_flag = self.sv.commanding
@@ -463,6 +476,9 @@ class App:
             rc_mode=rc_mode,
             streaming=self.vehicle.streaming,
             heartbeat_t_s=now - snap.link_age_s,
+            armable=snap.armable,
+            home_ok=snap.home_ok,
+            arm_problems=self.vehicle.arm_problems(now) if not snap.armable else (),
         )
 
     # ------------------------------------------------------------------ supervisor actions
@@ -486,6 +502,8 @@ class App:
             elif isinstance(a, S.CommandFallback):
                 self._commanding_flag = self.sv.commanding
                 self._spawn(self._do_fallback(a.kind, a.reason), f"fallback-{a.kind}")
+            elif isinstance(a, S.Notify):
+                self.notify_gcs(a.severity, a.text, now)
         if rec is not None and self.sv.commanding != was_commanding:
             if self.sv.commanding:  # a flight for us begins: one log file per engagement
                 rec.start_flight(self.controller.params, {"profile": self.profile, "url": self.cfg.connection.url,
@@ -519,6 +537,7 @@ class App:
         # Bumpless: the new mode starts from where the vehicle is now (position hold / centred
         # sticks); the controller keeps its integrators across the switch. A command that
         # switched the mode sets its own source right after this.
+        self._source_owner = None  # whatever a command set is no longer flown
         if a.new in S.STICK_MODES:
             self.virtual_sticks = CENTRE
         else:
@@ -526,12 +545,19 @@ class App:
         log.info("setpoint_source", mode=a.new.name, kind=self.source.kind if self.source else None)
 
     async def _do_arm(self) -> None:
+        t0 = time.monotonic()
         try:
             await self.vehicle.arm()
             ev: S.Event = S.ArmResult(True)
         except CommandError as e:
-            log.warning("arm_failed", result=e.result)
-            ev = S.ArmResult(False, e.result)
+            # PX4 says why just before (or just after) its refusal: give its words, not only
+            # MAVSDK's result name
+            if e.result == "COMMAND_DENIED" and not self.vehicle.px4_texts_since(t0 - 0.5):
+                await asyncio.sleep(ARM_TEXT_WAIT_S)
+            words = list(dict.fromkeys(self.vehicle.px4_texts_since(t0 - 0.5) + list(self.vehicle.arm_problems())))
+            reason = f"{'; '.join(words)} ({e.result})" if words else e.result
+            log.warning("arm_failed", result=e.result, px4_says=words)
+            ev = S.ArmResult(False, reason)
         self._apply(S.step(self.sv, ev, time.monotonic()), time.monotonic())
 
     async def _do_start_offboard(self) -> None:
@@ -642,11 +668,14 @@ class App:
         snap, st, out = self.last_snap, self.last_state, self.last_out
         src = self.source
         d = self.sv.as_dict()
-        lf = d.get("last_failsafe")
-        if lf:  # monotonic times are for the daemon; people want an age and a wall-clock time
-            mono, wall = time.monotonic(), time.time()
-            lf["age_s"] = mono - lf["t_s"]
-            lf["utc"] = _dt.datetime.fromtimestamp(wall - (mono - lf["t_s"]), _dt.timezone.utc).isoformat(timespec="milliseconds")
+        d["last_refused"] = dict(self.last_refused) if self.last_refused else None
+        d["last_failed"] = dict(self.last_failed) if self.last_failed else None
+        mono, wall = time.monotonic(), time.time()
+        for key in ("last_failsafe", "last_engage_failure", "last_refused", "last_failed"):
+            rec = d.get(key)
+            if rec:  # monotonic times are for the daemon; people want an age and a wall-clock time
+                rec["age_s"] = mono - rec["t_s"]
+                rec["utc"] = _dt.datetime.fromtimestamp(wall - (mono - rec["t_s"]), _dt.timezone.utc).isoformat(timespec="milliseconds")
         return {
             **d,
             "armed": snap.armed if snap else False,
@@ -675,7 +704,98 @@ class App:
         }
 
     def handle(self, cmd: C.Command) -> tuple[bool, Any]:
-        """One parsed request -> (ok, state | error). A refused request changes nothing."""
+        """One parsed request -> (ok, state | error). A refused request changes nothing (but
+        is remembered in ``status`` as ``last_refused``). An accepted command that changes what
+        is flown gets an id; a tracked one (takeoff, engage, land, goto, waypoints, release)
+        comes back with ``state["command"]`` = {id, cmd, outcome: pending} and its outcome is
+        asked for with ``{"cmd": "outcome", "id": N}``."""
+        if isinstance(cmd, C.OutcomeQuery):
+            tr = self.book.get(cmd.id)
+            if tr is None:
+                return False, f"outcome: no command with id {cmd.id} (the daemon keeps the last {O.KEEP}; next id {self.book.next_id})"
+            return True, tr.as_dict(time.monotonic())
+        if isinstance(cmd, C.Status):
+            return self._handle(cmd)
+        was_commanding = self.sv.commanding
+        ok, result = self._handle(cmd)
+        now = time.monotonic()
+        name = C.command_name(cmd)
+        if not ok:
+            self.last_refused = {"cmd": name, "reason": str(result), "t_s": now}
+            if S.PX4_NOT_READY in str(result):  # refused because of the vehicle: the pilot should know too
+                self.notify_gcs("warning", f"{name} refused: {str(result).split(': ', 1)[-1]}", now)
+            return ok, result
+        if isinstance(cmd, C.Profile):
+            return ok, result
+        cid = self.book.next_id
+        self.book = replace(self.book, next_id=cid + 1)
+        sets_source = isinstance(cmd, (C.Takeoff, C.Goto, C.WaypointsCmd, C.Velocity, C.FollowCmd, C.Hold)) or (isinstance(cmd, C.Land) and was_commanding)
+        if sets_source:
+            self._source_owner = (cid, name, now)
+        if name in O.TRACKED:
+            tr = self._track(cmd, cid, name, now, via_px4=isinstance(cmd, C.Land) and not was_commanding)
+            self.book = self.book.add(tr)
+            if isinstance(result, dict):
+                result = {**result, "command": {"id": cid, "cmd": name, "outcome": tr.outcome}}
+        return ok, result
+
+    def _track(self, cmd: C.Command, cid: int, name: str, now: float, via_px4: bool) -> O.Tracked:
+        st = self.last_state
+        d = float(st.pos_ned[2]) if st is not None and math.isfinite(float(st.pos_ned[2])) else math.nan
+        target = ""
+        if isinstance(cmd, C.Takeoff):
+            alt = cmd.alt_m if cmd.alt_m is not None else self.controller.params.takeoff_alt_m
+            target = f"{alt:.1f} m"
+        elif isinstance(cmd, C.Goto):
+            target = f"({cmd.n:g}, {cmd.e:g}, {cmd.d:g})"
+        elif isinstance(cmd, C.WaypointsCmd):
+            n, e, dd, _ = cmd.points[-1]
+            target = f"point {len(cmd.points)} of {len(cmd.points)} ({n:g}, {e:g}, {dd:g})"
+        tr = O.Tracked(cid, name, now, start_d=d, target=target, via_px4=via_px4)
+        return O.judge(tr, self._outcome_view(), now)  # an engage of an engaged vehicle is done already
+
+    def _outcome_view(self) -> O.View:
+        snap, out, sv = self.last_snap, self.last_out, self.sv
+        st = self.last_state
+        lf, ef = sv.last_failsafe, sv.last_engage_failure
+        owner = self._source_owner
+        return O.View(
+            state=sv.state.value, mode=sv.mode.name if sv.mode else None,
+            connected=self.vehicle.connected and (snap is None or snap.connected),
+            armed=snap.armed if snap is not None else False,
+            flight_mode=snap.flight_mode if snap is not None else "UNKNOWN",
+            pos_d=float(st.pos_ned[2]) if st is not None else math.nan,
+            source_owner=owner[0] if owner else None,
+            src_kind=f"{owner[1]}" if owner else "a mode change",
+            # done by an output the law computed for this command's task (not an earlier one re-sent)
+            auto_done=bool(out is not None and out.auto_done and owner is not None and self._law_mono > owner[2]
+                           and self.source is not None and self.source.kind != "hold"),
+            commanding=sv.commanding, fallback_pending=sv.fallback_kind is not None,
+            failsafe_t_s=lf.t_s if lf else None, failsafe=S.failsafe_text(lf.reason, lf.action) if lf else "",
+            engage_failure_t_s=ef.t_s if ef else None, engage_failure=ef.reason if ef else "",
+            released_by=sv.released_by,
+        )
+
+    def _judge_outcomes(self, now: float) -> None:
+        if not self.book.pending():
+            return
+        self.book, decided = self.book.judge_all(self._outcome_view(), now)
+        for tr in decided:
+            log.info("command_outcome", id=tr.id, command=tr.cmd, outcome=tr.outcome, reason=tr.reason, took_s=round(now - tr.started_s, 3))
+            if tr.outcome == O.FAILED:
+                self.last_failed = {"id": tr.id, "cmd": tr.cmd, "reason": tr.reason, "t_s": now}
+
+    def notify_gcs(self, severity: str, text: str, now: float | None = None) -> None:
+        """A STATUSTEXT to the ground station (via PX4), rate-limited; never blocks."""
+        now = time.monotonic() if now is None else now
+        self._gcs_budget, ok = N.admit(self._gcs_budget, text, now)
+        if not ok:
+            log.info("gcs_notice_dropped", text=text, dropped=self._gcs_budget.dropped)
+            return
+        sent = self.vehicle.send_status_text(severity, N.line(text))
+        log.info("gcs_notice", severity=severity, text=N.line(text), queued=sent)
+
+    def _handle(self, cmd: C.Command) -> tuple[bool, Any]:
         now = time.monotonic()
         st = self.last_state
         p = self.controller.params

@@ -193,7 +193,7 @@ class Server:
             if conn is None or conn.may_log(time.monotonic()):
                 log.warning("command_rejected", command=C.command_name(cmd), error=str(result))
             return C.encode_error(str(result))
-        if not isinstance(cmd, C.Status):
+        if not isinstance(cmd, (C.Status, C.OutcomeQuery)):  # polled: not logged
             log.info("command", command=C.command_name(cmd), **{k: v for k, v in C.to_request(cmd).items() if k != "cmd"})
         return C.encode_ok(result)
 

@@ -111,6 +111,11 @@ class Observation:
     rc_mode: Mode | None = None  # mode selected by the RC mode-switch channel, if mapped
     streaming: bool = False  # our setpoint stream exists in MAVSDK (set_attitude was called)
     heartbeat_t_s: float = -math.inf  # when the heartbeat that gave flight_mode/armed arrived
+    # PX4's own readiness (MAVSDK health from SYS_STATUS/HOME_POSITION) and, when it is not
+    # ready, its reasons in its own words (events health report, else its status texts)
+    armable: bool = True
+    home_ok: bool = True
+    arm_problems: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -133,6 +138,17 @@ class Failsafe:
             "px4_mode": self.px4_mode,
             "confirmed_after_s": self.confirmed_after_s,
         }
+
+
+@dataclass(frozen=True)
+class Failure:
+    """An engage that did not complete: why, and when (monotonic s)."""
+
+    reason: str
+    t_s: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"reason": self.reason, "t_s": self.t_s}
 
 
 # ---- events (inputs) ----
@@ -224,7 +240,16 @@ class Log:
     fields: dict[str, Any] = field(default_factory=dict)
 
 
-Action = ResetController | Arm | StartOffboard | CommandFallback | SetMode | Log
+@dataclass(frozen=True)
+class Notify:
+    """Tell the ground station (a MAVLink STATUSTEXT): severity is a MAV_SEVERITY name in lower
+    case (critical, warning, notice, info); the service adds the prefix and rate-limits."""
+
+    severity: str
+    text: str
+
+
+Action = ResetController | Arm | StartOffboard | CommandFallback | SetMode | Log | Notify
 
 
 @dataclass(frozen=True)
@@ -246,6 +271,7 @@ class Supervisor:
     released_by: str | None = None
     step_since_s: float = 0.0  # when the current engage step (arm / OFFBOARD) was requested
     offboard_acked_s: float | None = None  # OFFBOARD accepted; confirmed by a later heartbeat
+    last_engage_failure: Failure | None = None
     obs: Observation | None = field(default=None, repr=False, compare=False)  # the last tick's
 
     @property
@@ -260,6 +286,7 @@ class Supervisor:
             "since_s": self.since_s,
             "released_by": self.released_by,
             "last_failsafe": self.last_failsafe.as_dict() if self.last_failsafe else None,
+            "last_engage_failure": self.last_engage_failure.as_dict() if self.last_engage_failure else None,
         }
 
 
@@ -286,6 +313,12 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
         return "vehicle is disarmed: arm it first (or use takeoff, which arms)"
     if not obs.armed and obs.flight_mode in NO_ARM_MODES:
         return f"will not arm in flight mode {obs.flight_mode}"
+    if not obs.armed and not obs.armable:
+        # PX4 would refuse the arm: say so now, in PX4's words, instead of accepting and failing
+        why = "; ".join(obs.arm_problems) if obs.arm_problems else "its pre-arm checks fail (SYS_STATUS)"
+        return f"{PX4_NOT_READY}: {why}"
+    if not obs.armed and not obs.home_ok:
+        return f"{PX4_NOT_READY}: no home position yet"
     if not obs.pos_valid:
         return "position estimate invalid"
     if _enabled(limits.link_latency_max_s) and math.isfinite(obs.link_rtt_s) and obs.link_rtt_s > limits.link_latency_max_s:  # type: ignore[operator]
@@ -304,6 +337,21 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
         if _outside(obs.pos_ned[i], rng) > 0.0:
             return f"outside the geofence ({axis} {obs.pos_ned[i]:.2f} m not in [{rng[0]}, {rng[1]}])"  # type: ignore[index]
     return None
+
+
+PX4_NOT_READY = "PX4 is not ready to arm"  # refusals starting with this come from the vehicle's side
+
+
+def failsafe_text(reason: str, action: str) -> str:
+    """The ground station's line for a failsafe, e.g. ``position stale -> Hold``."""
+    return f"{reason.replace('_', ' ')} -> {action.capitalize()}"
+
+
+def _engage_failed(sv: Supervisor, reason: str, now_s: float, actions: list[Action], **fields: Any) -> Supervisor:
+    """Record an engage that did not complete and tell the log and the ground station."""
+    actions.append(Log("engage_failed", "warning", {"error": reason, **fields}))
+    actions.append(Notify("warning", f"engage failed: {reason}"))
+    return replace(sv, last_engage_failure=Failure(reason, now_s))
 
 
 def _outside(value: float, rng: tuple[float, float] | None) -> float:
@@ -366,6 +414,7 @@ def _enter_failsafe(sv: Supervisor, f: Failsafe, obs_pos_valid: bool, now_s: flo
     kind = f.action if obs_pos_valid else "land"  # PX4's Hold needs a position estimate
     f = replace(f, action=kind)
     actions.append(Log("failsafe", "warning", {"reason": f.reason, "value": f.value, "bound": f.bound, "action": kind, "mode": sv.mode.name if sv.mode else None}))
+    actions.append(Notify("critical", failsafe_text(f.reason, kind)))
     actions.append(CommandFallback(kind, f.reason))
     actions.append(ResetController("failsafe"))
     return _goto(sv, State.FAILSAFE, now_s, actions, last_failsafe=f, fallback_kind=kind, fallback_since_s=now_s, offboard_requested=False, arm_requested=False, tracking_bad_since_s=None)
@@ -398,13 +447,14 @@ def step(sv: Supervisor, event: Event, now_s: float) -> Step:
             return Step(sv, (), f"not engaged (state {sv.state.value})")
         actions.append(CommandFallback("hold", "release"))
         actions.append(ResetController("release"))
+        actions.append(Notify("info", "released -> Hold"))
         sv = _goto(sv, State.RELEASED, now_s, actions, released_by="command", mode=None, offboard_requested=False, arm_requested=False, fallback_kind="hold", fallback_since_s=now_s)
         return Step(sv, tuple(actions))
     if isinstance(event, OffboardStarted):
         if sv.state != State.ENGAGING:
             return Step(sv)
         if not event.ok:
-            actions.append(Log("engage_failed", "warning", {"error": event.error, "flight_mode": sv.flight_mode}))
+            sv = _engage_failed(sv, f"OFFBOARD refused by PX4: {event.error}", now_s, actions, flight_mode=sv.flight_mode)
             _abandon_engage(sv.flight_mode, "engage_failed", actions)
             sv = _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
         else:
@@ -412,7 +462,7 @@ def step(sv: Supervisor, event: Event, now_s: float) -> Step:
         return Step(sv, tuple(actions))
     if isinstance(event, ArmResult):
         if sv.state == State.ENGAGING and not event.ok:
-            actions.append(Log("engage_failed", "warning", {"error": f"arm refused: {event.error}", "flight_mode": sv.flight_mode}))
+            sv = _engage_failed(sv, f"arm refused by PX4: {event.error}", now_s, actions, flight_mode=sv.flight_mode)
             _abandon_engage(sv.flight_mode, "engage_failed", actions)
             sv = _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
         return Step(sv, tuple(actions))
@@ -421,6 +471,7 @@ def step(sv: Supervisor, event: Event, now_s: float) -> Step:
             # Hold refused (or no ack): Land is the one that needs nothing from us.
             actions.append(Log("fallback_refused", "error", {"kind": event.kind, "error": event.error, "next": "land"}))
             actions.append(CommandFallback("land", "hold_refused"))
+            actions.append(Notify("critical", "Hold refused -> Land"))
             sv = replace(sv, fallback_kind="land", fallback_since_s=now_s)
             if sv.last_failsafe:
                 sv = replace(sv, last_failsafe=replace(sv.last_failsafe, action="land"))
@@ -510,10 +561,12 @@ def _tick_engaging(sv: Supervisor, obs: Observation, now_s: float, actions: list
     acked = sv.offboard_acked_s
     if sv.offboard_requested and acked is not None and obs.heartbeat_t_s >= acked and obs.flight_mode == OFFBOARD and obs.armed:
         actions.append(Log("engaged", "info", {"mode": sv.mode.name if sv.mode else None, "after_s": now_s - sv.since_s}))
+        actions.append(Notify("info", f"engaged {sv.mode.name if sv.mode else ''}".rstrip()))
         return _goto(sv, State.ENGAGED, now_s, actions, offboard_requested=False)
     if now_s - sv.step_since_s > sv.limits.engage_timeout_s:
         what = "not armed" if sv.arm_requested else "OFFBOARD not confirmed"
-        actions.append(Log("engage_failed", "warning", {"error": what, "flight_mode": obs.flight_mode, "armed": obs.armed}))
+        what = f"{what} within {sv.limits.engage_timeout_s:g} s (flight mode {obs.flight_mode})"
+        sv = _engage_failed(sv, what, now_s, actions, flight_mode=obs.flight_mode, armed=obs.armed)
         _abandon_engage(obs.flight_mode, "engage_timeout", actions)
         return _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
     return sv
@@ -522,6 +575,7 @@ def _tick_engaging(sv: Supervisor, obs: Observation, now_s: float, actions: list
 def _tick_engaged(sv: Supervisor, obs: Observation, now_s: float, actions: list[Action], prev_armed: bool) -> Supervisor:
     if not obs.armed:
         actions.append(Log("released", "info", {"by": "disarm"}))
+        actions.append(Notify("info", "released (disarmed)"))
         actions.append(CommandFallback("hold", "disarmed"))
         actions.append(ResetController("disarmed"))
         return _goto(sv, State.RELEASED, now_s, actions, released_by="disarm", mode=None, fallback_kind=None)
@@ -529,6 +583,7 @@ def _tick_engaged(sv: Supervisor, obs: Observation, now_s: float, actions: list[
         who = _who_took_over(obs.flight_mode)
         # Never fight: no mode command, no setpoint from now on.
         actions.append(Log("vehicle_taken_over", "warning", {"flight_mode": obs.flight_mode, "by": who, "mode": sv.mode.name if sv.mode else None}))
+        actions.append(Notify("notice", f"released: {obs.flight_mode} took over"))
         actions.append(ResetController("taken_over"))
         return _goto(sv, State.RELEASED, now_s, actions, released_by=who, mode=None)
     f, tracking = check_failsafes(sv, obs, now_s)

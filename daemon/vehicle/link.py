@@ -29,6 +29,7 @@ import dataclasses
 import json
 import queue
 import math
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -40,9 +41,11 @@ import structlog
 from mavsdk.component_type import ComponentType
 from mavsdk.mavsdk import Configuration, Mavsdk
 from mavsdk.plugins.action import Action
+from mavsdk.plugins.events import Events
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.offboard import Attitude, Offboard, OffboardError
 from mavsdk.plugins.param import Param, ParamError
+from mavsdk.plugins.server_utility import ServerUtility, StatusTextType
 from mavsdk.plugins.telemetry import Telemetry
 
 from daemon.vehicle import telemetry as tm
@@ -84,6 +87,14 @@ def flight_mode_name(custom_mode: int, base_mode: int) -> str:
     if main == 4:
         return _AUTO.get(sub, "UNKNOWN")
     return _MAIN.get(main, "UNKNOWN")
+
+
+# What PX4 says about arming, in its status texts (the sim, older PX4) or events (PX4 >= 1.14)
+_ARM_TEXT = re.compile(r"preflight|pre-arm|prearm|arming denied|not ready|arming", re.IGNORECASE)
+PX4_TEXTS_KEEP = 50
+PX4_TEXT_RELEVANT_S = 10.0  # an arming text older than this no longer explains a refusal
+_BLOCKING_LEVELS = frozenset({"EMERGENCY", "ALERT", "CRITICAL", "ERROR"})
+STATUSTEXT_MAX = 50  # MAVLink STATUSTEXT.text (one chunk)
 
 
 class CommandError(Exception):
@@ -163,6 +174,7 @@ class Vehicle:
         # ODOMETRY.quality is only trusted as a validity flag once the vehicle has sent a
         # non-zero one (0 also means "unknown", which some PX4 versions always send).
         self._quality_used = False
+        self._init_px4_words()
 
     # ---- lifecycle ----
     async def start(self) -> None:
@@ -185,7 +197,9 @@ class Vehicle:
                     pass  # closing: the task's own end (cancelled or failed) is not our error
         sdk, self._sdk = self._sdk, None
         self._off = self._act = self._tel = self._par = self._md = None
+        self._su = self._ev = None
         self._param_pool.stop()
+        self._text_pool.stop()
         if sdk is not None:
             # destroy() joins MAVSDK's threads; a daemon thread so that exit never waits on it
             done = threading.Event()
@@ -240,6 +254,7 @@ class Vehicle:
         self._md.subscribe_message("LOCAL_POSITION_NED", self._on_lpn)
         self._md.subscribe_message("RC_CHANNELS", self._on_rc)
         self._md.subscribe_message("TIMESYNC", self._on_timesync)
+        self._attach_px4_words(system)
         self._tel.subscribe_attitude_quaternion(self._on_att)
         self._tel.subscribe_health(lambda h, _ud: self.health.put(h))
         self._tel.subscribe_battery(lambda b, _ud: self.battery.put(float(b.remaining_percent)))
@@ -354,6 +369,90 @@ class Vehicle:
             return math.nan
         return min(x for _, x in r)
 
+    # ---- PX4's words (status texts, events) and ours to the ground station ----
+    def _init_px4_words(self) -> None:
+        self._su: ServerUtility | None = None
+        self._ev: Events | None = None
+        self._text_pool = _DaemonWorker("offboardd-statustext")  # sends never wait on the loop
+        # (host monotonic, severity name, text), newest last; from MAVSDK's callback thread
+        self.px4_texts: collections.deque[tuple[float, str, str]] = collections.deque(maxlen=PX4_TEXTS_KEEP)
+        self.arm_report: tm.Latest[tuple[bool, tuple[tuple[str, str], ...]]] = tm.Latest()  # (can arm, ((level, message), ...))
+        self.texts_sent = 0
+        self.text_errors = 0
+
+    def _attach_px4_words(self, system: Any) -> None:
+        """PX4 >= 1.14 reports arming checks as events (its health and arming check report),
+        not as STATUSTEXT on the onboard link (measured on PX4 SITL 2026-12-17: no STATUSTEXT
+        reached MAVSDK, the events did); the simulator and older PX4 send STATUSTEXT. Both feed
+        ``px4_texts``. ServerUtility sends our STATUSTEXT (from our component, 1/195), which
+        PX4 forwards to its ground-station link."""
+        assert self._md is not None
+        self._md.subscribe_message("STATUSTEXT", self._on_statustext)
+        try:
+            self._ev = Events(system)
+            self._ev.subscribe_events(self._on_event)
+            self._ev.subscribe_health_and_arming_checks(self._on_arm_report)
+        except Exception as e:  # noqa: BLE001 -- no events plugin: STATUSTEXT still works
+            log.warning("events_unavailable", error=repr(e))
+        try:
+            self._su = ServerUtility(system)
+        except Exception as e:  # noqa: BLE001
+            log.warning("server_utility_unavailable", error=repr(e))
+
+    def _on_statustext(self, msg: MavlinkMessage, _ud: Any) -> None:
+        if msg.component_id != 1:
+            return  # the autopilot's own texts only (not a camera's, not ours forwarded back)
+        f = json.loads(msg.fields_json)
+        sev = int(f.get("severity", 6) or 0)
+        names = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+        text = str(f.get("text", "")).rstrip("\t\x00 ")
+        self.px4_texts.append((time.monotonic(), names[sev] if 0 <= sev < 8 else "INFO", text))
+
+    def _on_event(self, ev: Any, _ud: Any) -> None:
+        self.px4_texts.append((time.monotonic(), ev.log_level.name, str(ev.message)))
+
+    def _on_arm_report(self, rep: Any, _ud: Any) -> None:
+        m = rep.current_mode_intention
+        self.arm_report.put((bool(m.can_arm_or_run), tuple((p.log_level.name, str(p.message)) for p in m.problems)))
+
+    def arm_problems(self, now_mono: float | None = None) -> tuple[str, ...]:
+        """Why PX4 will not arm, in its words: the blocking problems of its latest health and
+        arming check report while it says it cannot arm; else its newest arming text of the
+        last PX4_TEXT_RELEVANT_S (the simulator's, an older PX4's)."""
+        now = time.monotonic() if now_mono is None else now_mono
+        rep, _ = self.arm_report.get()
+        if rep is not None and not rep[0]:
+            blocking = [m for lvl, m in rep[1] if lvl in _BLOCKING_LEVELS] or [m for _, m in rep[1]]
+            if blocking:
+                return tuple(dict.fromkeys(blocking))
+        texts = [txt for t, _, txt in list(self.px4_texts) if now - t < PX4_TEXT_RELEVANT_S and _ARM_TEXT.search(txt)]
+        return tuple(texts[-1:])
+
+    def px4_texts_since(self, t_mono: float) -> list[str]:
+        """PX4's texts (status texts and events) that arrived since ``t_mono``, oldest first."""
+        return [txt for t, _, txt in list(self.px4_texts) if t >= t_mono]
+
+    def send_status_text(self, severity: str, text: str) -> bool:
+        """Queue one STATUSTEXT for the ground station (never blocks: a dedicated thread makes
+        the binding call). ``severity``: a MAV_SEVERITY name (critical, warning, info, ...);
+        ``text`` is cut to STATUSTEXT's 50 characters. False if there is no vehicle."""
+        su = self._su
+        if su is None:
+            return False
+        sev = StatusTextType[severity.upper()]
+        payload = text[:STATUSTEXT_MAX]
+
+        def send() -> None:
+            try:
+                su.send_status_text(sev, payload)
+                self.texts_sent += 1
+            except Exception as e:  # noqa: BLE001 -- a lost notice must not take anything down
+                self.text_errors += 1
+                log.warning("statustext_failed", text=payload, error=repr(e))
+
+        self._text_pool.submit(send)
+        return True
+
     # ---- rates ----
     def set_rate(self, rate_hz: float) -> None:
         """A new control rate (config reload): ask the vehicle for the samples at it."""
@@ -443,6 +542,8 @@ class Vehicle:
             flight_mode=hb[1] if hb else "UNKNOWN",
             landed_state=landed or "UNKNOWN",
             healthy=(bool(health.is_local_position_ok) if health is not None else True) and not (self._quality_used and odom is not None and odom.quality == 0),
+            armable=bool(health.is_armable) if health is not None else False,
+            home_ok=bool(health.is_home_position_ok) if health is not None else False,
             health_known=health is not None,
             battery_pct=batt if batt is not None and now - t_batt < 10.0 else math.nan,
             rc_available=rc_ok,
@@ -611,12 +712,22 @@ class _DaemonWorker:
             if item is None:
                 return
             fn, args, loop, fut = item
+            if loop is None:  # submitted: nobody awaits it
+                try:
+                    fn(*args)
+                except Exception:  # noqa: BLE001 -- the function reports its own errors
+                    pass
+                continue
             try:
                 res = fn(*args)
             except BaseException as e:  # handed to the awaiting coroutine
                 loop.call_soon_threadsafe(_set_exc_if_pending, fut, e)
             else:
                 loop.call_soon_threadsafe(_set_if_pending, fut, res)
+
+    def submit(self, fn: Callable[[], Any]) -> None:
+        """Run ``fn()`` on the thread, nobody waiting for it (its errors are its own business)."""
+        self._q.put((fn, (), None, None))
 
     async def run(self, fn: Callable[..., Any], *args: Any) -> Any:
         loop = asyncio.get_running_loop()

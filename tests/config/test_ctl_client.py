@@ -129,10 +129,19 @@ COMMAND_LINES = [
 
 @pytest.mark.parametrize("argv,sent", COMMAND_LINES, ids=[" ".join(a) for a, _ in COMMAND_LINES])
 def test_command_line_sends_the_request_and_the_daemon_accepts_it(daemon, capsys, argv, sent):
-    assert run_ctl(daemon.path, *argv) == 0
+    # about the request and its acceptance: commands that wait for their outcome are told not to
+    # (this fake daemon tracks no outcomes; tests/service/test_ctl_outcomes.py has the real one)
+    no_wait = ["--no-wait"] if argv[0] in ctl.WAIT_S else []
+    assert run_ctl(daemon.path, *argv, *no_wait) == 0
     assert daemon.received == [sent]
     assert len(daemon.commands) == 1  # the real parser accepted what the client sent
     assert capsys.readouterr().out.startswith("ok state=standby")
+
+
+def test_waiting_command_without_an_outcome_id_fails_rather_than_claiming_success(daemon, capsys):
+    # a daemon that only acknowledges (no command id) cannot tell ctl what happened: exit 1, not 0
+    assert run_ctl(daemon.path, "takeoff", "3") == 1
+    assert "does not report outcomes (use --no-wait)" in capsys.readouterr().err
 
 
 def test_rejected_command_exits_1_with_the_reason(daemon, capsys):
@@ -156,14 +165,14 @@ def test_usage_errors_exit_64_without_contacting_the_daemon(daemon, capsys):
 def test_waypoints_yaml_and_csv_files(daemon, tmp_path, capsys):
     y = tmp_path / "square.yaml"
     y.write_text("cruise_speed_m_s: 2\npoints:\n  - [0, 0, -3]\n  - [5, 0, -3, 90]\n  - {n: 5, e: 5, d: -3, yaw_deg: 180}\n")
-    assert run_ctl(daemon.path, "waypoints", str(y)) == 0
+    assert run_ctl(daemon.path, "waypoints", str(y), "--no-wait") == 0
     sent = daemon.received[-1]
     assert sent["cmd"] == "waypoints" and sent["cruise_speed_m_s"] == 2.0
     assert sent["points"] == [[0.0, 0.0, -3.0, None], [5.0, 0.0, -3.0, pytest.approx(math.pi / 2)],
                               [5.0, 5.0, -3.0, pytest.approx(math.pi)]]
     c = tmp_path / "line.csv"
     c.write_text("n,e,d,yaw_deg\n# comment\n0,0,-2\n3,4,-2,45\n")
-    assert run_ctl(daemon.path, "waypoints", str(c), "--speed", "1.5", "--radius", "0.4") == 0
+    assert run_ctl(daemon.path, "waypoints", str(c), "--speed", "1.5", "--radius", "0.4", "--no-wait") == 0
     sent = daemon.received[-1]
     assert sent["points"] == [[0.0, 0.0, -2.0, None], [3.0, 4.0, -2.0, pytest.approx(math.pi / 4)]]
     assert sent["cruise_speed_m_s"] == 1.5 and sent["acceptance_radius_m"] == 0.4
