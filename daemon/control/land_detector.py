@@ -54,3 +54,37 @@ def land_detector_step(
         t = s.maybe_landed_s + dt
         return LandDetectorState(landed=s.landed or t >= trig_time_s, vel_avg=avg, maybe_landed_s=t)
     return LandDetectorState(landed=False, vel_avg=avg, maybe_landed_s=0.0)
+
+
+# PX4's MC land detector: ground contact is "commanded down at >= 90 % of MPC_LAND_SPEED, yet
+# no vertical and no horizontal movement", held for a third of LNDMC_TRIG_TIME; then PX4's
+# position controller commands idle thrust (integrators reset) so that its maybe-landed and
+# landed stages can follow, and its commander disarms COM_DISARM_LAND after landed.
+GROUND_CONTACT_DESCEND_FRACTION = 0.9
+GROUND_CONTACT_TIME_FRACTION = 1.0 / 3.0
+
+
+class GroundContactState(NamedTuple):
+    contact: bool = False  # latched: once on the ground the landing only ends
+    since_s: float = 0.0  # how long the conditions have held
+
+
+def ground_contact_step(
+    s: GroundContactState,
+    vel_sp_down: float,
+    vel: tuple[float, float, float],
+    dt: float,
+    land_speed: float,
+    z_vel_max: float,
+    xy_vel_max: float,
+    trig_time_s: float,
+) -> GroundContactState:
+    if s.contact:
+        return s
+    vx, vy, vz = vel
+    descending = math.isfinite(vel_sp_down) and vel_sp_down >= GROUND_CONTACT_DESCEND_FRACTION * max(land_speed, 0.1)
+    still = all(map(math.isfinite, vel)) and abs(vz) < z_vel_max and math.hypot(vx, vy) < xy_vel_max
+    if not (descending and still):
+        return GroundContactState()
+    t = s.since_s + dt
+    return GroundContactState(t >= trig_time_s * GROUND_CONTACT_TIME_FRACTION, t)

@@ -26,6 +26,7 @@ from daemon import commands as C
 from daemon import sdnotify
 from daemon.config import Config, ConfigError, load_config
 from daemon.control.controller import PositionController
+from daemon.control.land_detector import GroundContactState, ground_contact_step
 from daemon.flightlog.recorder import TickTiming, from_log_config
 from daemon.control.types import (
     ControlInput,
@@ -166,6 +167,8 @@ class App:
         self.last_refused: dict[str, Any] | None = None
         self.last_failed: dict[str, Any] | None = None
         self._gcs_budget = N.Budget()
+        self._ground = GroundContactState()  # the daemon's land: PX4's ground-contact stage
+        self._ground_t = -math.inf  # law output time the stage was last stepped on
 
     # ------------------------------------------------------------------ lifecycle
     async def run(self) -> int:
@@ -339,8 +342,33 @@ class App:
         # the setpoint goes out last, and only if we still command after this tick's decisions
         self._commanding_flag = self.sv.commanding
         if self.sv.commanding and out is not None and finite and self.watchdog.tripped_s is None:
-            self.vehicle.send_attitude(math.degrees(out.roll_rad), math.degrees(out.pitch_rad), math.degrees(out.yaw_rad), min(1.0, max(0.0, out.thrust)))
+            if self._landing_idle(out, state):
+                # on the ground at the end of our land: idle thrust, level, as PX4's own land
+                # does at ground contact, so PX4's land detector and auto-disarm follow at once
+                self.vehicle.send_attitude(0.0, 0.0, math.degrees(out.yaw_rad), self.controller.params.thr_min)
+            else:
+                self.vehicle.send_attitude(math.degrees(out.roll_rad), math.degrees(out.pitch_rad), math.degrees(out.yaw_rad), min(1.0, max(0.0, out.thrust)))
         self._notify(now)
+
+    def _landing_idle(self, out: ControlOutput, state: VehicleState | None) -> bool:
+        """Our land task on the ground (PX4's ground-contact stage, judged on each new law
+        output): from then on idle thrust until the vehicle disarms or the task changes."""
+        src = self.source
+        if src is None or src.kind != "land" or self.sv.mode != Mode.AUTO or state is None:
+            self._ground, self._ground_t = GroundContactState(), -math.inf
+            return False
+        if out is self._out_fresh and self._law_mono == self._ground_t:
+            return self._ground.contact
+        p = self.controller.params
+        dt = max(0.0, self._law_mono - self._ground_t) if math.isfinite(self._ground_t) else 0.0
+        self._ground_t = self._law_mono
+        v = np.asarray(state.vel_ned, dtype=float).tolist()
+        was = self._ground.contact
+        self._ground = ground_contact_step(self._ground, float(np.asarray(out.vel_sp_ned)[2]), (v[0], v[1], v[2]), min(dt, 0.1),
+                                           p.land_speed, p.lnd_z_vel_max, p.lnd_xy_vel_max, p.lnd_trig_time_s)
+        if self._ground.contact and not was:
+            log.info("land_ground_contact", action="idle thrust", thrust=p.thr_min, after_s=round(self._ground.since_s, 3))
+        return self._ground.contact
 
     def _vehicle_state(self, snap: tm.Snapshot) -> VehicleState | None:
         od = snap.odom
@@ -688,6 +716,8 @@ class App:
             "position_age_s": snap.odom_age_s if snap else None,
             "link_rtt_ms": self.vehicle.last_rtt_s() * 1e3 if self.vehicle.rtts else None,
             "battery_pct": snap.battery_pct if snap else None,
+            "vehicle_ready": {"armable": snap.armable, "home_ok": snap.home_ok,
+                              "arm_problems": list(self.vehicle.arm_problems()) if not snap.armable else []} if snap else None,
             "setpoint": {
                 "kind": src.kind if src else None,
                 "pos_sp_ned": list(out.pos_sp_ned) if out is not None and self.sv.commanding else None,
@@ -723,7 +753,7 @@ class App:
         if not ok:
             self.last_refused = {"cmd": name, "reason": str(result), "t_s": now}
             if S.PX4_NOT_READY in str(result):  # refused because of the vehicle: the pilot should know too
-                self.notify_gcs("warning", f"{name} refused: {str(result).split(': ', 1)[-1]}", now)
+                self.notify_gcs("warning", f"{name} refused: PX4 not ready to arm", now)
             return ok, result
         if isinstance(cmd, C.Profile):
             return ok, result

@@ -347,10 +347,11 @@ def failsafe_text(reason: str, action: str) -> str:
     return f"{reason.replace('_', ' ')} -> {action.capitalize()}"
 
 
-def _engage_failed(sv: Supervisor, reason: str, now_s: float, actions: list[Action], **fields: Any) -> Supervisor:
-    """Record an engage that did not complete and tell the log and the ground station."""
+def _engage_failed(sv: Supervisor, reason: str, gcs: str, now_s: float, actions: list[Action], **fields: Any) -> Supervisor:
+    """Record an engage that did not complete and tell the log and the ground station (``gcs``:
+    a short form, STATUSTEXT holds 50 characters; PX4 shows the pilot its own reasons)."""
     actions.append(Log("engage_failed", "warning", {"error": reason, **fields}))
-    actions.append(Notify("warning", f"engage failed: {reason}"))
+    actions.append(Notify("warning", f"engage failed: {gcs}"))
     return replace(sv, last_engage_failure=Failure(reason, now_s))
 
 
@@ -454,7 +455,7 @@ def step(sv: Supervisor, event: Event, now_s: float) -> Step:
         if sv.state != State.ENGAGING:
             return Step(sv)
         if not event.ok:
-            sv = _engage_failed(sv, f"OFFBOARD refused by PX4: {event.error}", now_s, actions, flight_mode=sv.flight_mode)
+            sv = _engage_failed(sv, f"OFFBOARD refused by PX4: {event.error}", "OFFBOARD refused", now_s, actions, flight_mode=sv.flight_mode)
             _abandon_engage(sv.flight_mode, "engage_failed", actions)
             sv = _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
         else:
@@ -462,7 +463,7 @@ def step(sv: Supervisor, event: Event, now_s: float) -> Step:
         return Step(sv, tuple(actions))
     if isinstance(event, ArmResult):
         if sv.state == State.ENGAGING and not event.ok:
-            sv = _engage_failed(sv, f"arm refused by PX4: {event.error}", now_s, actions, flight_mode=sv.flight_mode)
+            sv = _engage_failed(sv, f"arm refused by PX4: {event.error}", "arm refused", now_s, actions, flight_mode=sv.flight_mode)
             _abandon_engage(sv.flight_mode, "engage_failed", actions)
             sv = _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
         return Step(sv, tuple(actions))
@@ -566,7 +567,7 @@ def _tick_engaging(sv: Supervisor, obs: Observation, now_s: float, actions: list
     if now_s - sv.step_since_s > sv.limits.engage_timeout_s:
         what = "not armed" if sv.arm_requested else "OFFBOARD not confirmed"
         what = f"{what} within {sv.limits.engage_timeout_s:g} s (flight mode {obs.flight_mode})"
-        sv = _engage_failed(sv, what, now_s, actions, flight_mode=obs.flight_mode, armed=obs.armed)
+        sv = _engage_failed(sv, what, what.split(" (")[0], now_s, actions, flight_mode=obs.flight_mode, armed=obs.armed)
         _abandon_engage(obs.flight_mode, "engage_timeout", actions)
         return _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
     return sv

@@ -669,6 +669,21 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
             link.send(link.mav.timesync_encode(int(t * 1e9), msg.ts1))
     elif name == "MANUAL_CONTROL":
         v.manual_control(msg)
+    elif name == "STATUSTEXT" and msg.get_srcComponent() != 1:
+        forward(v, link, msg)
+
+
+def forward(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
+    """PX4's MAVLink forwarding (``mavlink start -f``, on every SITL link): a message from
+    another component, here a companion's STATUSTEXT, goes out unchanged (its own system and
+    component ids) on the other links, but only on those that have heard a peer (PX4's
+    component_was_seen for broadcast messages: a ground station that never sent anything gets
+    nothing forwarded; measured on PX4 SITL 2026-12-17)."""
+    buf = bytes(msg.get_msgbuf())
+    for lk in v.all_links():
+        if lk is not link and lk.peer_seen_t is not None:
+            lk._emit(buf)
+            lk.stats.sent[msg.get_type()] = lk.stats.sent.get(msg.get_type(), 0) + 1
 
 
 def _int(x: float, default: int = 0) -> int:
