@@ -62,10 +62,10 @@ def test_commands_report_their_outcomes_and_the_ground_station_hears_the_daemon(
     hb = gcs.wait_text(lambda t: t.text == "offboardd: engaged AUTO")
     assert hb.severity == MAV_SEVERITY_INFO and hb.sysid == 1
 
-    # --timeout bounds the wait: exit 1 with what was last seen; the goto goes on
-    r = ctl(d, "goto", "3", "0", "-3", "--timeout", "0.3")
-    assert r.returncode == 1 and "goto: no outcome within 0.3 s (last: " in r.stderr, (r.returncode, r.stderr)
-    # the same goto again, waited for, as JSON
+    # --timeout bounds the wait: exit 1 with what was last seen; the goto goes on (far: 40 m)
+    r = ctl(d, "goto", "40", "0", "-3", "--timeout", "0.3")
+    assert r.returncode == 1 and "goto: no outcome within 0.3 s (last: flying to (40, 0, -3))" in r.stderr, (r.returncode, r.stderr)
+    # another goto replaces it (the first one fails: superseded), waited for, as JSON
     r = ctl(d, "goto", "3", "0", "-3", "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
