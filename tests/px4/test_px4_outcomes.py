@@ -45,7 +45,7 @@ def test_outcomes_and_the_ground_station_hears_the_daemon_through_px4(px4, daemo
         assert r.returncode == 0, (r.stdout, r.stderr, d.tail())
         assert r.stdout.startswith("ok takeoff: engaged and climbing (") and "target 3.0 m)" in r.stdout, r.stdout
         tr = px4.truth.truth()
-        assert tr.armed and tr.mode == "OFFBOARD" and ground.pos_ned[2] - tr.pos_ned[2] > 0.3
+        assert tr.armed and tr.mode == "OFFBOARD" and tr.alt_m - ground.alt_m > 0.3
         t = gcs.wait_text(lambda t: t.text == "offboardd: engaged AUTO", 20.0)
         assert (t.compid, t.severity) == (195, 6)  # the companion's, forwarded by PX4, INFO
 
