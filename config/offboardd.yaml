@@ -25,11 +25,18 @@ connection:
   # a second that MAVSDK would parse for nobody. Set false when another program (a GCS bridge,
   # mavlink-router, a ROS node) reads the same link; PX4 restores its rates when it reboots.
   unused_streams_off: true
+  # While nobody is flying (not engaged) the position is asked for at this rate (at least 2.5 samples
+  # per failsafe.position_stale_s / attitude_stale_s) and health/landed state at 1 Hz; an engage
+  # raises them to control.rate_hz before the law's first tick. 0: always at control.rate_hz.
+  standby_position_hz: 5.0
 
 control:
   rate_hz: 50.0                  # control loop rate, 10..250 Hz (position and attitude are requested at it)
-  phase_lock: true               # move the deadlines to just after the position samples arrive (the
-                                 # rate stays rate_hz; off: deadlines on a fixed grid from start-up)
+  sample_triggered: true         # run the law as soon as a new position sample arrives (PX4's own
+                                 # position controller runs on each new estimate); a tick still comes
+                                 # 1.5 periods after the last sample if the next one is missing
+  phase_lock: true               # with sample_triggered false only: move the fixed-rate deadlines to
+                                 # just after the samples arrive (off: a fixed grid from start-up)
   # Gain profile flown: a built-in (px4_default, sim, sim_x500, sitl_sih_quadx, sitl_x500) or one defined
   # under `profiles:` below. `offboardd run --profile NAME` and `offboardd ctl profile NAME`
   # override it.

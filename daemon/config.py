@@ -85,12 +85,19 @@ class ConnectionConfig:
     command_timeout_s: float = _f(3.0, "timeout of one vehicle command (hold, land, mode, param)", 0.1, 60.0)
     unused_streams_off: bool = _f(True, "ask the vehicle to stop streams the daemon does not read on this link "
                                   "(ATTITUDE, GLOBAL_POSITION_INT, HIGHRES_IMU, ...); off when another program shares the link")
+    standby_position_hz: float = _f(5.0, "position rate asked for while not engaged (health and landed state then 1 Hz); "
+                                    "raised to 2.5 samples per failsafe.position/attitude_stale_s at least, and to "
+                                    "control.rate_hz when an engage begins; 0 = always at control.rate_hz", 0.0, 50.0)
 
 
 @dataclass(frozen=True)
 class ControlConfig:
     rate_hz: float = _f(50.0, "control loop rate", 10.0, 250.0)
-    phase_lock: bool = _f(True, "move the loop's deadlines to just after the position samples' arrivals")
+    phase_lock: bool = _f(True, "move the loop's deadlines to just after the position samples' arrivals "
+                          "(only with sample_triggered false)")
+    sample_triggered: bool = _f(True, "run the law as soon as a new position sample arrives, like PX4's mc_pos_control "
+                                "on each new estimate; a tick still comes 1.5 periods after the last sample when the next "
+                                "one is missing, then every period")
     profile: str = _f("sim", "gain profile flown (a built-in or one under profiles:)")
     hover_warn_diff: float = _f(0.1, "warn when the profile's MPC_THR_HOVER differs from the vehicle's by more", 0.0, 1.0)
 

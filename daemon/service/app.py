@@ -49,6 +49,8 @@ log = structlog.get_logger("offboardd")
 
 CENTRE = Sticks(0.0, 0.0, 0.0, 0.5)
 STREAM_BEFORE_START_S = 1.0  # PX4 wants the setpoint stream for about a second before OFFBOARD
+IDLE_TICK_HZ = 10.0  # not commanding: status, link and fallback checks; the vehicle flies itself
+STANDBY_AFTER_S = 2.0  # not commanding this long -> standby stream rates (a quick re-engage keeps them)
 JUMP_CHECK_MAX_DT_S = 0.5  # beyond this gap between samples the velocity no longer predicts the position
 
 
@@ -66,6 +68,17 @@ def unexplained_jump_m(prev: tm.Odometry, od: tm.Odometry) -> float:
     v0, v1 = np.asarray(prev.vel_ned, dtype=float).tolist(), np.asarray(od.vel_ned, dtype=float).tolist()
     miss = [b - a - 0.5 * (va + vb) * dt for a, b, va, vb in zip(p0, p1, v0, v1)]
     return math.sqrt(sum(m * m for m in miss)) if all(math.isfinite(m) for m in miss) else 0.0
+
+
+def standby_position_hz(cfg: Config) -> float:
+    """The standby position rate: the configured one, but at least 2.5 samples per stale bound
+    (an engage is refused, and an engaging vehicle fails safe, on a sample older than the bound),
+    and never above the control rate. 0: no standby rates."""
+    hz = cfg.connection.standby_position_hz
+    if hz <= 0:
+        return 0.0
+    f = cfg.failsafe
+    return min(cfg.control.rate_hz, max(hz, 2.5 / min(f.position_stale_s, f.attitude_stale_s)))
 
 
 def limits_from_config(cfg: Config) -> S.Limits:
@@ -122,6 +135,7 @@ class App:
         self.sv = S.Supervisor(limits=limits_from_config(cfg))
         self.vehicle = Vehicle(LinkConfig(url=cfg.connection.url, rate_hz=cfg.control.rate_hz,
                                           unused_streams_off=cfg.connection.unused_streams_off,
+                                          standby_position_hz=standby_position_hz(cfg),
                                           system_timeout_s=cfg.connection.system_timeout_s,
                                           retry_backoff_max_s=cfg.connection.retry_backoff_max_s,
                                           command_timeout_s=cfg.connection.command_timeout_s))
@@ -151,6 +165,11 @@ class App:
         self._last_wd_notify = 0.0
         self._last_status_text = ""
         self._last_tick_mono = time.monotonic()
+        self._timer: DeadlineTimer | None = None
+        self._waiting_sample = False  # the control task sleeps and wants a wake-up on a new sample
+        self._seen_count = 0  # ODOMETRY count the last tick saw
+        self._idle_since = time.monotonic()  # not commanding since
+        self._law_waits_since = math.nan  # commanding, law held until control-rate samples flow
         self.param_warnings: list[dict[str, Any]] = []
         self.rc_map = rc_map_from_config(cfg, {})
         self.exit_code = 0
@@ -254,28 +273,86 @@ class App:
     async def _control_loop(self) -> None:
         self.clock = self._new_clock()
         timer = DeadlineTimer()
-        log.info("loop_timer", precise=timer.precise, phase_lock=self.clock.lock, rate_hz=self.cfg.control.rate_hz)
+        self._timer = timer
+        loop = asyncio.get_running_loop()
+        vehicle = self.vehicle
+
+        def on_sample() -> None:  # MAVSDK's callback thread, after the sample is stored
+            if self._waiting_sample:
+                loop.call_soon_threadsafe(timer.wake)
+
+        vehicle.on_sample = on_sample
+        log.info("loop_timer", precise=timer.precise, phase_lock=self.clock.lock, rate_hz=self.cfg.control.rate_hz,
+                 sample_triggered=self.clock.sample_triggered)
+        idle_deadline = time.monotonic()
+        was_commanding = False
         try:
             while True:
-                await timer.sleep_until(self.clock.deadline)
-                self._tick_once()
+                if self.sv.commanding and not was_commanding:
+                    # from idle ticks to the control rate: deadlines from now, no old sample
+                    self.clock.restart(time.monotonic(), vehicle.odom.count)
+                was_commanding = self.sv.commanding
+                if not self.sv.commanding:
+                    # Nobody flies: a slow tick keeps status, link and fallback checks going; an
+                    # engage (a socket command, on this loop) wakes it at once.
+                    idle_deadline = max(idle_deadline + 1.0 / IDLE_TICK_HZ, time.monotonic() - 1.0 / IDLE_TICK_HZ)
+                    await timer.sleep_until(idle_deadline)
+                    self._tick_once(time.monotonic(), "idle")
+                    continue
+                clock = self.clock
+                if not clock.sample_triggered:
+                    await timer.sleep_until(clock.deadline)
+                    now = time.monotonic()
+                    clock.woke(now)
+                    self._tick_once(now, "deadline")
+                    continue
+                # Sample-triggered: the order (flag, then count; the vehicle stores, then reads the
+                # flag) means a sample is never left unseen until the deadline.
+                self._waiting_sample = True
+                if vehicle.odom.count == clock.seen_count:
+                    await timer.sleep_until(clock.deadline)
+                self._waiting_sample = False
+                now = time.monotonic()
+                kind = clock.poll(now, vehicle.odom.count, vehicle.odom.get()[1])
+                if kind is not None:
+                    self._tick_once(now, kind)
         finally:
+            vehicle.on_sample = None
+            self._timer = None
             timer.close()
 
     def _new_clock(self) -> LoopClock:
-        return LoopClock(self.cfg.control.rate_hz, time.monotonic(), lock=self.cfg.control.phase_lock, arrivals=self.vehicle.odom_arrivals)
+        return LoopClock(self.cfg.control.rate_hz, time.monotonic(), lock=self.cfg.control.phase_lock, arrivals=self.vehicle.odom_arrivals,
+                         sample_triggered=self.cfg.control.sample_triggered)
 
-    def _tick_once(self) -> None:
-        now = time.monotonic()
-        self.clock.woke(now)
+    def _tick_once(self, now: float, kind: str = "deadline") -> None:
+        """One tick at ``now``; kind: "sample" / "deadline" (commanding, the clock already recorded
+        it) or "idle" (not commanding, off the clock's figures)."""
         try:
             self._tick(now)
         except Exception as e:  # a bug must not leave the vehicle flying a stale setpoint
             log.exception("tick_failed", error=repr(e))
             self._apply(S.step(self.sv, S.ControllerFault("tick_exception", repr(e)), now), now)
-        self.clock.compute_s.append(time.monotonic() - now)
+        if kind != "idle":
+            self.clock.compute_s.append(time.monotonic() - now)
+
+    def _law_ready(self, now: float) -> bool:
+        """Commanding, and the samples come at the control rate (an engage from standby raised them:
+        until they flow the law is held, so its first tick has fresh samples and a true dt)."""
+        if self.vehicle.fast_ready(now):
+            if not math.isnan(self._law_waits_since):
+                log.info("stream_rates_raised", after_s=round(now - self._law_waits_since, 3),
+                         first_fast_sample_after_s=round(self.vehicle.fast_up_s, 3) if math.isfinite(self.vehicle.fast_up_s) else None,
+                         timed_out=not self.vehicle.fast_ready_mono <= now)
+                self._law_waits_since = math.nan
+            return True
+        if math.isnan(self._law_waits_since):
+            self._law_waits_since = now
+        return False
 
     def _tick(self, now: float) -> None:
+        if not self.sv.commanding and self.vehicle.fast and now - self._idle_since > STANDBY_AFTER_S:
+            self.vehicle.set_fast(False)  # nobody flies: standby stream rates
         gap = now - self._last_tick_mono
         self._last_tick_mono = now
         self.watchdog.beat()
@@ -290,7 +367,7 @@ class App:
         self.last_state = state
         out: ControlOutput | None = None
         finite = True
-        if self.sv.commanding and state is not None:
+        if self.sv.commanding and state is not None and self._law_ready(now):
             # The law runs once per new estimate, with dt between the estimates' own timestamps
             # (like PX4's mc_pos_control). A tick without a new sample re-sends the last output:
             # running the law on the same sample and then on the next one with a ~2 ms dt would
@@ -486,6 +563,16 @@ class App:
             elif isinstance(a, S.CommandFallback):
                 self._commanding_flag = self.sv.commanding
                 self._spawn(self._do_fallback(a.kind, a.reason), f"fallback-{a.kind}")
+        if self.sv.commanding != was_commanding:
+            if self.sv.commanding:  # control-rate samples from now; the watchdog watches again
+                self.vehicle.set_fast(True)
+                self._commanding_flag = True
+                self.watchdog.beat()
+                self.watchdog.wake()
+                if self._timer is not None:
+                    self._timer.wake()  # end the idle tick's sleep
+            else:
+                self._idle_since = now
         if rec is not None and self.sv.commanding != was_commanding:
             if self.sv.commanding:  # a flight for us begins: one log file per engagement
                 rec.start_flight(self.controller.params, {"profile": self.profile, "url": self.cfg.connection.url,
@@ -538,10 +625,14 @@ class App:
         # Setpoints must be streaming first: MAVSDK refuses start() without one, and PX4 wants
         # the stream for about a second. Counted from this engage's own setpoints: a stop()
         # from an earlier fallback may have ended the stream after our flag last said so.
-        t0, n0 = time.monotonic(), self.vehicle.setpoints_sent
+        # The second counts from this engage's first setpoint: the law may wait for the
+        # control-rate samples first (an engage from standby raises the stream rates).
+        n0, t_first = self.vehicle.setpoints_sent, math.inf
         while self.sv.state == S.State.ENGAGING:
-            if self.vehicle.setpoints_sent > n0 and time.monotonic() - t0 >= STREAM_BEFORE_START_S:
-                break
+            if self.vehicle.setpoints_sent > n0:
+                t_first = min(t_first, time.monotonic())
+                if time.monotonic() - t_first >= STREAM_BEFORE_START_S:
+                    break
             await asyncio.sleep(0.02)
         ev: S.Event | None = None
         for attempt in range(3):
@@ -625,7 +716,8 @@ class App:
         if new.control.rate_hz != self.cfg.control.rate_hz:
             self.clock.set_rate(new.control.rate_hz, time.monotonic())
             self.vehicle.set_rate(new.control.rate_hz)
-        self.clock.lock = new.control.phase_lock
+        self.clock.sample_triggered = new.control.sample_triggered
+        self.clock.lock = new.control.phase_lock and not new.control.sample_triggered
         self.profile = profile
         self.controller.set_params(params)
         if self.recorder is not None:
@@ -669,7 +761,9 @@ class App:
             },
             "profile": self.profile,
             "hover_thrust": out.hover_thrust if out is not None else None,
-            "loop": {**self.clock.figures(), "watchdog_trips": self.watchdog.trips, "setpoints_sent": self.vehicle.setpoints_sent, "law_runs": self.computed},
+            "loop": {**self.clock.figures(), "watchdog_trips": self.watchdog.trips, "setpoints_sent": self.vehicle.setpoints_sent, "law_runs": self.computed,
+                     "streams": "flying" if self.vehicle.fast else "standby",
+                     "rates_up_ms": self.vehicle.fast_up_s * 1e3 if math.isfinite(self.vehicle.fast_up_s) else None},
             "vehicle_warnings": self.param_warnings,
             "config": self.cfg.source,
         }

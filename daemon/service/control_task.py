@@ -54,6 +54,7 @@ LOCK_MARGIN_S = 0.0005  # after the latest arrival (the 0.5 % latest are already
 LOCK_SLEW_S = 0.0001  # per tick: the period changes by at most 1 % while the phase moves
 LOCK_MIN_GAP = 0.4  # arrivals must leave this fraction of the period empty to lock at all
 LOCK_DEADBAND_S = 0.0002
+SAMPLE_GRACE = 1.5  # sample-triggered: periods after the last sample's arrival before a deadline tick
 
 
 def phase_shift(arrivals: "list[float]", t0: float, period_s: float, margin_s: float = LOCK_MARGIN_S,
@@ -94,11 +95,22 @@ class LoopClock:
     """
 
     def __init__(self, rate_hz: float, t0: float, window: int = 1000, lock: bool = False, lock_every: int = 50,
-                 arrivals: "collections.deque[float] | None" = None) -> None:
+                 arrivals: "collections.deque[float] | None" = None, sample_triggered: bool = False) -> None:
         self.period_s = 1.0 / rate_hz
         self.t0 = t0
         self.k = 0
-        self.lock = lock
+        # Sample-triggered (PX4's mc_pos_control runs on each new estimate): a tick runs as soon as a
+        # new position sample has arrived (``sampled``); the deadline is then SAMPLE_GRACE periods
+        # after that arrival, and from there every period (``woke``) while samples stay missing. The
+        # vehicle's clock does not run at ours (PX4 SITL: 0.99 of the host's) and EKF2 puts its
+        # samples on an 8 ms grid (16/24 ms apart at 50 Hz), so a grid on our clock slides through
+        # them and a sample waits up to a whole period; a sample-triggered tick waits for nothing.
+        self.sample_triggered = sample_triggered
+        self.seen_count = 0  # samples stored by the vehicle when the last one was taken
+        self.sample_ticks = 0
+        self.deadline_ticks = 0
+        self.wake_s: collections.deque[float] = collections.deque(maxlen=window)  # sample arrival -> tick start
+        self.lock = lock and not sample_triggered
         self.lock_every = lock_every
         # the vehicle's position-sample arrival times (host monotonic), appended by its thread
         self.arrivals: collections.deque[float] = arrivals if arrivals is not None else collections.deque(maxlen=400)
@@ -120,15 +132,50 @@ class LoopClock:
         self.t0, self.k = now, 0
         self.phase_todo_s = 0.0
 
+    def restart(self, now: float, sample_count: int | None = None) -> None:
+        """Deadlines from ``now`` on (the loop was idle): the first one period away, none missed;
+        samples up to ``sample_count`` count as taken."""
+        self.t0, self.k = now, 1
+        self.phase_todo_s = 0.0
+        if sample_count is not None:
+            self.seen_count = sample_count
+
     def arrived(self, t: float) -> None:
         """A position sample arrived at ``t`` (any thread: deque appends are atomic)."""
         self.arrivals.append(t)
+
+    def sampled(self, now: float, arrival: float) -> None:
+        """A tick at ``now`` for a new sample that arrived at ``arrival``: the next deadline is
+        SAMPLE_GRACE periods after the arrival (a missing sample is noticed then)."""
+        self.wake_s.append(now - arrival)
+        self.ticks += 1
+        self.sample_ticks += 1
+        self.t0, self.k = arrival + SAMPLE_GRACE * self.period_s, 0
+
+    def due(self, now: float) -> bool:
+        return now >= self.deadline
+
+    def poll(self, now: float, sample_count: int, arrival: float) -> str | None:
+        """The sample-triggered loop woke at ``now`` (a sample's wake-up or the deadline); the
+        vehicle has stored ``sample_count`` samples so far, the newest arrived at ``arrival``.
+        Returns "sample" (a new sample: run the law on it now), "deadline" (the deadline passed
+        without one: tick anyway, the failsafes see the sample age), or None (a wake-up for a
+        sample already taken: sleep on until ``deadline``). Records the figures of each."""
+        if sample_count != self.seen_count:
+            self.seen_count = sample_count
+            self.sampled(now, arrival)
+            return "sample"
+        if self.due(now):
+            self.woke(now)
+            return "deadline"
+        return None
 
     def woke(self, now: float) -> None:
         """Record a wake-up at ``now`` for the current deadline, then advance to the next one."""
         late = now - self.deadline
         self.jitter_s.append(late)
         self.ticks += 1
+        self.deadline_ticks += 1
         self.k += 1
         if late > self.period_s:
             missed = int(late // self.period_s)
@@ -164,6 +211,11 @@ class LoopClock:
             "compute_p99_ms": p99(self.compute_s) * 1e3,
             "phase_locked": self.locked,
             "phase_moved_ms": self.phase_moved_s * 1e3,
+            "sample_triggered": self.sample_triggered,
+            "sample_ticks": self.sample_ticks,
+            "deadline_ticks": self.deadline_ticks,
+            "wake_p50_ms": pct(self.wake_s, 50.0) * 1e3,
+            "wake_p99_ms": p99(self.wake_s) * 1e3,
         }
 
 
@@ -177,6 +229,7 @@ class Watchdog:
         self._poll_s = poll_s
         self._last = time.monotonic()
         self._stop = threading.Event()
+        self._wake = threading.Event()  # set by wake(): commanding began
         self.tripped_s: float | None = None  # the stall length, set by the thread; cleared by take()
         self.trips = 0
         self._lock = threading.Lock()
@@ -194,6 +247,10 @@ class Watchdog:
     def beat(self) -> None:
         self._last = time.monotonic()
 
+    def wake(self) -> None:
+        """``armed_fn()`` has become true (commanding began): stop sleeping through the silence."""
+        self._wake.set()
+
     def take(self) -> float | None:
         """The stall to report (once), from the loop."""
         with self._lock:
@@ -210,6 +267,12 @@ class Watchdog:
             if silent <= self.stall_s:
                 latched = False
                 self._stop.wait(self.stall_s - silent + 0.001)
+                continue
+            if not latched and not self._armed():
+                # Not commanding: nothing to protect, and the loop may tick slowly (standby). Sleep
+                # until commanding begins (wake()) instead of polling; re-check now and then.
+                self._wake.wait(1.0)
+                self._wake.clear()
                 continue
             if not latched and self._armed():
                 latched = True

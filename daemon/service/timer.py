@@ -95,6 +95,13 @@ class DeadlineTimer:
         if fut is not None and not fut.done():
             fut.set_result(None)
 
+    def wake(self) -> None:
+        """End the pending ``sleep_until`` now (event-loop thread; from another thread through
+        ``loop.call_soon_threadsafe``). A wake with no sleep pending does nothing."""
+        fut, self._fut = self._fut, None
+        if fut is not None and not fut.done():
+            fut.set_result(None)
+
     async def sleep_until(self, t_mono: float) -> None:
         if time.monotonic() >= t_mono:
             return
@@ -116,11 +123,19 @@ class DeadlineTimer:
             if self._fut is fut:
                 self._fut = None
 
-    @staticmethod
-    async def _fallback(t_mono: float) -> None:
-        coarse = t_mono - time.monotonic() - FALLBACK_FINISH_S
-        if coarse > 0:
-            await asyncio.sleep(coarse)
+    async def _fallback(self, t_mono: float) -> None:
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        self._fut = fut
+        coarse = max(0.0, t_mono - time.monotonic() - FALLBACK_FINISH_S)
+        handle = loop.call_later(coarse, lambda: fut.done() or fut.set_result(None))
+        try:
+            await fut
+        finally:
+            handle.cancel()
+            woken = self._fut is None  # wake() took the future
+            if self._fut is fut:
+                self._fut = None
         rest = t_mono - time.monotonic()
-        if rest > 0:
+        if rest > 0 and not woken:
             time.sleep(rest)

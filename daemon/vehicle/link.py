@@ -103,13 +103,44 @@ class LinkConfig:
     retry_backoff_max_s: float = 10.0
     command_timeout_s: float = 3.0
     unused_streams_off: bool = False
+    # > 0: while not fast (no engage), ask for the position at this rate and the state streams at
+    # 1 Hz; 0: always at the control rate (the vehicle-level tests' and older daemons' behaviour)
+    standby_position_hz: float = 0.0
 
 
 # Streams PX4 sends on an onboard link that nothing here reads (message id, name): attitude comes
 # from ODOMETRY.q (the same EKF2 attitude, with the position's timestamp), the rest is for GCSs.
+# Every message PX4 sends is parsed by MAVSDK's receive thread whether anyone subscribed or not
+# (a census of PX4 SITL's onboard link: ~410 messages/s by default), so each one off is CPU saved.
+# The last four are PX4's 10 Hz ones (DISTANCE_SENSOR, POSITION_TARGET_LOCAL_NED,
+# SERVO_OUTPUT_RAW, and its own TIMESYNC requests: our round-trip pings are answered either way).
 UNUSED_STREAMS = ((30, "ATTITUDE"), (31, "ATTITUDE_QUATERNION"), (33, "GLOBAL_POSITION_INT"), (105, "HIGHRES_IMU"),
-                  (141, "ALTITUDE"), (74, "VFR_HUD"), (83, "ATTITUDE_TARGET"), (24, "GPS_RAW_INT"))
+                  (141, "ALTITUDE"), (74, "VFR_HUD"), (83, "ATTITUDE_TARGET"), (24, "GPS_RAW_INT"),
+                  (132, "DISTANCE_SENSOR"), (85, "POSITION_TARGET_LOCAL_NED"), (36, "SERVO_OUTPUT_RAW"), (111, "TIMESYNC"))
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+ODOMETRY_ID, LOCAL_POSITION_NED_ID, SYS_STATUS_ID, EXTENDED_SYS_STATE_ID = 331, 32, 1, 245
+# Standby (connected, not commanding): nothing is flown, so the samples only keep status and the
+# safety checks fresh. Position at a few Hz, health (SYS_STATUS) and landed state at 1 Hz; the
+# control rate comes back when an engage begins (``Vehicle.set_fast``).
+STANDBY_POSITION_HZ = 4.0
+STANDBY_STATE_HZ = 1.0
+STANDBY_PING_HZ = 1.0
+FAST_UP_TIMEOUT_S = 1.0  # an engage waits at most this for the control-rate samples
+
+
+def stream_plan(phase: str, rate_hz: float, standby_position_hz: float = STANDBY_POSITION_HZ,
+                unused_off: bool = True) -> list[tuple[int, float]]:
+    """The SET_MESSAGE_INTERVAL requests (message id, Hz; -1 = off, 0 = the vehicle's default) for
+    a phase, "standby" or "flying". bench/mavsdk_floor.py sends the same list, so the floor it
+    measures has the daemon's streams on and off."""
+    out = [(i, -1.0) for i, _ in UNUSED_STREAMS] if unused_off else []
+    if unused_off:
+        out.append((LOCAL_POSITION_NED_ID, -1.0))  # the daemon does this once ODOMETRY is seen to flow
+    if phase == "standby" and standby_position_hz > 0:
+        out += [(ODOMETRY_ID, standby_position_hz), (SYS_STATUS_ID, STANDBY_STATE_HZ), (EXTENDED_SYS_STATE_ID, STANDBY_STATE_HZ)]
+    else:
+        out += [(ODOMETRY_ID, float(rate_hz)), (SYS_STATUS_ID, 0.0), (EXTENDED_SYS_STATE_ID, 0.0)]
+    return out
 
 PING_HZ = 10.0
 PING_FORGET_S = 5.0
@@ -130,6 +161,7 @@ class Vehicle:
         self._act: Action | None = None
         self._par: Param | None = None
         self._md: MavlinkDirect | None = None
+        self._sysid = 1  # the autopilot's system id (PX4 SITL instance N is N + 1)
         self._param_pool = _DaemonWorker("offboardd-param")
         self._cmd_lock = asyncio.Lock()
         self._send_lock = threading.Lock()  # set_attitude vs the watchdog's emergency stop
@@ -143,6 +175,15 @@ class Vehicle:
         self.setpoint_errors = 0
         self.params: dict[str, float] = {}
         self.on_connection_change: Callable[[bool], None] | None = None
+        # called on MAVSDK's callback thread after each new ODOMETRY is stored (the control task's
+        # wake-up); must be cheap and thread-safe
+        self.on_sample: Callable[[], None] | None = None
+        # control-rate samples (fast) or standby rates; fast_ready_mono: when the samples were
+        # seen arriving at the control rate after the last raise (inf: not yet)
+        self.fast = cfg.standby_position_hz <= 0
+        self.fast_requested_mono = -math.inf
+        self.fast_ready_mono = -math.inf if self.fast else math.inf
+        self.fast_up_s = math.nan  # latency of the last raise: request -> first control-rate interval
         # newest samples
         self.odom: tm.Latest[tm.Odometry] = tm.Latest()
         self.odom_arrivals: collections.deque[float] = collections.deque(maxlen=1000)  # for the loop's phase lock
@@ -230,6 +271,10 @@ class Vehicle:
 
     def _attach(self, system: Any) -> None:
         self._system = system
+        try:
+            self._sysid = int(system.get_system_id()) or 1
+        except Exception:  # noqa: BLE001 - an older binding: PX4's usual id
+            self._sysid = 1
         self._tel = Telemetry(system)
         self._off = Offboard(system)
         self._act = Action(system)
@@ -284,10 +329,22 @@ class Vehicle:
         if od.quality > 0:
             self._quality_used = True
         t = time.monotonic()
+        prev, _ = self.odom.get()
         stored = tm.put_estimate(self.odom, od, t)
         if stored:
             self.odom_arrivals.append(t)
-        self._note_repeat("ODOMETRY", od, stored)
+            if self.fast_ready_mono == math.inf and prev is not None and t > self.fast_requested_mono and \
+                    tm.fast_interval(od.t_s - prev.t_s, self.cfg.rate_hz):
+                self.fast_ready_mono = t
+                self.fast_up_s = t - self.fast_requested_mono
+            cb = self.on_sample
+            if cb is not None:
+                cb()
+        else:
+            self._note_repeat("ODOMETRY", od, stored)
+            return
+        if self._repeating:
+            self._note_repeat("ODOMETRY", od, stored)
 
     def _on_lpn(self, msg: MavlinkMessage, _ud: Any) -> None:
         od = tm.decode_local_position_ned(json.loads(msg.fields_json))
@@ -328,7 +385,7 @@ class Vehicle:
         is measured on the link the setpoints use. A delay below position_stale_s cannot be seen
         in the samples' arrival ages (they keep arriving, only late)."""
         while True:
-            await asyncio.sleep(1.0 / PING_HZ)
+            await asyncio.sleep(1.0 / (PING_HZ if self.fast else STANDBY_PING_HZ))
             md = self._md
             if md is None or not self.connected:
                 continue
@@ -337,7 +394,7 @@ class Vehicle:
                 del self._pings[k]  # lost, or answered later than anything we would act on
             ts1 = time.monotonic_ns()  # the clock MAVSDK's own timesync uses (steady_clock)
             try:
-                md.send_message(MavlinkMessage("TIMESYNC", 0, 0, 1, 1, json.dumps({"tc1": 0, "ts1": ts1})))
+                md.send_message(MavlinkMessage("TIMESYNC", 0, 0, self._sysid, 1, json.dumps({"tc1": 0, "ts1": ts1})))
                 self._pings[ts1] = now
             except Exception as e:  # noqa: BLE001 - a failed ping only means no measurement
                 log.debug("timesync_send_failed", error=repr(e))
@@ -359,45 +416,81 @@ class Vehicle:
         """A new control rate (config reload): ask the vehicle for the samples at it."""
         self.cfg = dataclasses.replace(self.cfg, rate_hz=rate_hz)
         if self.connected and self._tel is not None:
-            asyncio.ensure_future(self._request_rates())
+            asyncio.ensure_future(self._apply_phase())
 
-    def _set_interval_off(self, msg_id: int, name: str) -> None:
-        """SET_MESSAGE_INTERVAL -1, fire and forget: PX4 acks with COMMAND_ACK, which nothing
-        here waits for; a stream that stays on costs CPU, nothing else."""
+    def set_fast(self, on: bool) -> None:
+        """Control-rate samples (an engage begins) or standby rates (nobody flies). Raising
+        restarts ``fast_ready_mono``: it is set when two samples arrive at the control rate."""
+        if self.cfg.standby_position_hz <= 0 or on == self.fast:
+            return
+        self.fast = on
+        if on:
+            self.fast_requested_mono = time.monotonic()
+            self.fast_ready_mono = math.inf
+        else:
+            self.fast_ready_mono = math.inf
+        log.info("stream_rates", phase="flying" if on else "standby")
+        if self.connected and self._tel is not None:
+            asyncio.ensure_future(self._apply_phase())
+
+    def fast_ready(self, now: float) -> bool:
+        """The control-rate samples flow (or never stopped), or the raise has been waited for long
+        enough (a vehicle that ignores SET_MESSAGE_INTERVAL: then it is flown at the rate it sends)."""
+        return self.fast and (self.fast_ready_mono <= now or now - self.fast_requested_mono > FAST_UP_TIMEOUT_S)
+
+    def _set_interval(self, msg_id: int, name: str, hz: float) -> None:
+        """SET_MESSAGE_INTERVAL (-1 off, 0 default), fire and forget: PX4 acks with COMMAND_ACK,
+        which nothing here waits for; a stream that stays on costs CPU, nothing else."""
         if self._md is None:
             return
-        fields = {"target_system": 1, "target_component": 1, "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
-                  "param1": float(msg_id), "param2": -1.0, "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+        fields = {"target_system": self._sysid, "target_component": 1, "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
+                  "param1": float(msg_id), "param2": -1.0 if hz < 0 else (1e6 / hz if hz > 0 else 0.0),
+                  "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
         try:
-            self._md.send_message(MavlinkMessage("COMMAND_LONG", 0, 0, 1, 1, json.dumps(fields)))
+            self._md.send_message(MavlinkMessage("COMMAND_LONG", 0, 0, self._sysid, 1, json.dumps(fields)))
         except Exception as e:  # noqa: BLE001
-            log.warning("stream_off_failed", message=name, error=repr(e))
+            log.warning("stream_rate_failed", message=name, hz=hz, error=repr(e))
 
-    async def _request_rates(self) -> None:
-        """Ask for the position (and attitude) at the control rate, and stop the streams nobody
-        reads (again after every reconnect: a rebooted PX4 is back to its defaults)."""
+    def _set_interval_off(self, msg_id: int, name: str) -> None:
+        self._set_interval(msg_id, name, -1.0)
+
+    async def _apply_phase(self) -> None:
+        """The position (and attitude) rate of the current phase, acked; in standby also health and
+        landed state down to 1 Hz, back to the vehicle's defaults when fast."""
         assert self._tel
-        rate = float(self.cfg.rate_hz)
+        fast = self.fast
+        rate = float(self.cfg.rate_hz) if fast else float(self.cfg.standby_position_hz)
         calls = [("odometry", self._tel.set_rate_odometry_async)]
         if not self.cfg.unused_streams_off:
             calls.append(("attitude_quaternion", self._tel.set_rate_attitude_quaternion_async))
+        if self.cfg.standby_position_hz > 0:
+            hz = 0.0 if fast else STANDBY_STATE_HZ
+            self._set_interval(SYS_STATUS_ID, "SYS_STATUS", hz)
+            self._set_interval(EXTENDED_SYS_STATE_ID, "EXTENDED_SYS_STATE", hz)
         for name, call in calls:
             try:
                 await self._async_call(f"set_rate_{name}", lambda cb, call=call: call(rate, cb), ok_names=("SUCCESS",))
                 log.info("rate_set", topic=name, rate_hz=rate)
             except CommandError as e:
                 log.warning("rate_not_set", topic=name, rate_hz=rate, result=e.result)
+
+    async def _request_rates(self) -> None:
+        """Ask for the position (and attitude) at the phase's rate, and stop the streams nobody
+        reads (again after every reconnect: a rebooted PX4 is back to its defaults)."""
+        assert self._tel
         if self.cfg.unused_streams_off and self._md is not None:
             for msg_id, name in UNUSED_STREAMS:
                 self._set_interval_off(msg_id, name)
             log.info("streams_off", messages=[n for _, n in UNUSED_STREAMS], why="connection.unused_streams_off")
+        await self._apply_phase()
+        if self.cfg.unused_streams_off and self._md is not None:
             # LOCAL_POSITION_NED is the fallback for a vehicle that does not stream ODOMETRY:
-            # off only once ODOMETRY is seen to arrive at the new rate
+            # off only once ODOMETRY is seen to arrive (a few samples: standby rate is low)
             n0 = self.odom.count
             for _ in range(30):
                 await asyncio.sleep(0.1)
-                if self.odom.count >= n0 + 5:
-                    self._set_interval_off(32, "LOCAL_POSITION_NED")
+                if self.odom.count >= n0 + (5 if self.fast else 2):
+                    self._set_interval_off(LOCAL_POSITION_NED_ID, "LOCAL_POSITION_NED")
                     log.info("streams_off", messages=["LOCAL_POSITION_NED"], why="ODOMETRY streams")
                     break
             else:

@@ -82,6 +82,14 @@ def put_estimate(latest: Latest[Odometry], od: Odometry, t_mono: float | None = 
     return True
 
 
+def fast_interval(dt_s: float, rate_hz: float) -> bool:
+    """Whether two consecutive position samples ``dt_s`` apart (vehicle time) show the control-rate
+    stream rather than the standby one (a few Hz). Up to two control periods, for a missed sample;
+    at least 30 ms, because EKF2 makes an estimate every 8 ms (250 Hz asked for gives 125 Hz, and
+    50 Hz gives 16/24 ms intervals); at most 150 ms, below any standby interval."""
+    return 0.0 < dt_s <= min(0.15, max(2.0 / rate_hz, 0.03))
+
+
 def rotate_frd_to_ned(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     w, x, y, z = q
     r = np.array(
