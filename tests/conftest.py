@@ -98,6 +98,11 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    from daemon.px4sitl.launcher import HOW_TO_GET, find_run_sh
+
+    # the px4 tier (tests/px4/) without PX4: one line saying how to get it
+    if find_run_sh() is None and os.environ.get("OFFBOARDD_REQUIRE_PX4", "") in ("", "0"):
+        terminalreporter.write_line(f"px4 tier skipped: {HOW_TO_GET}")
     left = config.stash.get(_LEFTOVERS_KEY, None)
     if left:
         terminalreporter.section("files left behind in the temp dir", sep="=", red=True, bold=True)
