@@ -14,6 +14,7 @@ import asyncio
 import dataclasses
 import datetime as _dt
 import math
+import os
 import signal
 import time
 from dataclasses import dataclass, replace
@@ -66,6 +67,24 @@ def unexplained_jump_m(prev: tm.Odometry, od: tm.Odometry) -> float:
     v0, v1 = np.asarray(prev.vel_ned, dtype=float).tolist(), np.asarray(od.vel_ned, dtype=float).tolist()
     miss = [b - a - 0.5 * (va + vb) * dt for a, b, va, vb in zip(p0, p1, v0, v1)]
     return math.sqrt(sum(m * m for m in miss)) if all(math.isfinite(m) for m in miss) else 0.0
+
+
+# A fault hook for the systemd tests (tests/systemd/test_real_flight.py): with this variable set
+# to N seconds, SIGUSR2 blocks the event loop for N s, as a hung call in the loop would (the
+# watchdog thread, MAVSDK's threads and systemd's watchdog see a real hang). Unset (always, on a
+# vehicle) there is no handler and nothing changes.
+TEST_HANG_ENV = "OFFBOARDD_TEST_HANG_S"
+TEST_HANG_MAX_S = 600.0
+
+
+def hang_hook_seconds(env: dict[str, str] | os._Environ[str]) -> float | None:
+    """$OFFBOARDD_TEST_HANG_S as seconds in (0, 600], else None (unset or not a valid number)."""
+    raw = env.get(TEST_HANG_ENV, "")
+    try:
+        s = float(raw)
+    except ValueError:
+        return None
+    return s if 0.0 < s <= TEST_HANG_MAX_S else None
 
 
 def limits_from_config(cfg: Config) -> S.Limits:
@@ -163,6 +182,10 @@ class App:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self.request_stop, sig.name)
         loop.add_signal_handler(signal.SIGHUP, self.reload)
+        hang_s = hang_hook_seconds(os.environ if self.env is None else self.env)
+        if hang_s is not None:
+            loop.add_signal_handler(signal.SIGUSR2, self._test_hang, hang_s)
+            log.warning("test_hang_armed", signal="SIGUSR2", seconds=hang_s, why=f"${TEST_HANG_ENV} is set (a test hook)")
         from daemon.service.socket_server import IDLE_TIMEOUT_S, serve
 
         # socket.idle_timeout_s is not a config key (yet): the constant unless CONFIG adds one
@@ -178,6 +201,11 @@ class App:
         finally:
             await self._shutdown(ctl)
         return self.exit_code
+
+    def _test_hang(self, seconds: float) -> None:
+        # deliberately blocks the event loop: the control loop, the socket and sd_notify stop
+        log.error("test_hang", seconds=seconds)
+        time.sleep(seconds)
 
     def request_stop(self, why: str = "stop") -> None:
         log.info("stop_requested", signal=why, state=self.sv.state.value)

@@ -103,7 +103,7 @@ def test_unit_has_the_directives_issue_5_asks_for(src):
     assert float(one(u, "WatchdogSec")) > 0
     assert one(u, "Restart") == "on-failure"
     assert int(one(u, "StartLimitBurst")) >= 1 and int(one(u, "StartLimitIntervalSec")) > 0
-    assert one(u, "ExecReload") == "/bin/kill -HUP $MAINPID"
+    assert one(u, "ExecReload") == '/bin/sh -c "kill -HUP ${MAINPID}"'  # SIGHUP (no /bin/kill on a minimal Debian)
     assert one(u, "User") == "offboardd"
     assert one(u, "SupplementaryGroups") == "dialout"
     assert one(u, "NotifyAccess") == "main"
