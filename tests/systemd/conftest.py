@@ -10,16 +10,14 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 
 import pytest
 
 from tests.systemd import nspawn
-from tests.systemd.realsys import Box
+from tests.systemd.realsys import Box, boot_box
 
 TIER_PREFIX = "test_real_"
-_names = itertools.count()
 
 
 def _in_tier(path: object) -> bool:
@@ -37,13 +35,6 @@ def installed(tmp_path_factory):
     inst = nspawn.install_stage_a(root, wheels, src, tmp_path_factory.mktemp("nspawn-install"))
     yield inst
     inst.release()
-
-
-def boot_box(installed, workdir) -> Box:
-    c = nspawn.Container(installed.root, workdir, name=f"obd-{os.getpid()}-{next(_names)}",
-                         binds_ro={installed.venv: "/opt/offboardd", installed.src: "/src"})
-    c.start()
-    return Box(c)
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import json
+import os
 import re
 import time
 from dataclasses import dataclass, field
@@ -187,6 +188,13 @@ class Box:
                 raise nspawn.ContainerError("the README's install lines failed in the container:\n\n" + "\n\n".join(map(str, self.steps))
                                             + "\n\n--- journal ---\n" + self.c.journal("-b", "-n", "60"))
 
+    def retire_install_sim(self) -> None:
+        """Stop the install's vehicle (and so its daemon) once a test starts its own: CPU."""
+        if self.install_sim is not None:
+            self.c.run(["systemctl", "stop", "offboardd.service"], check=False)
+            self.install_sim.stop()
+            self.install_sim = None
+
     # -- journal --------------------------------------------------------------------------------
     def cursor(self) -> str:
         """A mark in the journal: now, as --since=@SECONDS (the container's clock is the host's).
@@ -195,6 +203,17 @@ class Box:
 
     def journal_tail(self, n: int = 200) -> str:
         return self.c.journal("-b", "-n", str(n), "-o", "short-monotonic")
+
+
+_names = itertools.count()
+
+
+def boot_box(installed: nspawn.Installed, workdir: Any) -> Box:
+    """A booted container with /opt/offboardd and the source tree (not yet installed)."""
+    c = nspawn.Container(installed.root, workdir, name=f"obd-{os.getpid()}-{next(_names)}",
+                         binds_ro={installed.venv: "/opt/offboardd", installed.src: "/src"})
+    c.start()
+    return Box(c)
 
 
 @dataclass
@@ -212,6 +231,7 @@ def restart_on(box: Box, sim: Sim, service: Service | None = None, config: str =
                edit: Callable[[str], str] = lambda t: t) -> Flight:
     """Stop the unit, point its config at ``sim``, start it (systemctl returns once it is READY)."""
     svc = service or Service(box)
+    box.retire_install_sim()
     box.c.run(["systemctl", "stop", svc.unit], check=False)
     box.c.run(["systemctl", "reset-failed", svc.unit], check=False)
     box.write_config(config, sim, edit)
@@ -240,8 +260,18 @@ def takeoff(svc: Service, sim: Sim, alt_m: float = 2.0) -> dict[str, Any]:
     """Take off and wait until the vehicle is settled at the height (the daemon's view and truth)."""
     from tests.ops.helpers import takeoff_settled
 
+    # READY=1 means connected; the flight mode and the position arrive with the next messages
+    wait_status(svc, sim, lambda s: s["connected"] and s["flight_mode"] != "UNKNOWN" and s["position_ned"] is not None,
+                10.0, "the daemon knows the vehicle")
     ground = sim.control.truth()["pos_ned"][2]
     svc.ok("takeoff", alt_m=alt_m)
+    return wait_settled(svc, sim, ground, alt_m)
+
+
+def wait_settled(svc: Service, sim: Sim, ground: float, alt_m: float) -> dict[str, Any]:
+    """After a takeoff command: the daemon's take-off is done and the truth is up and still."""
+    from tests.ops.helpers import takeoff_settled
+
     t_end = sim.control.truth()["t_s"] + 30.0
     wall_end = time.monotonic() + 110.0
     while True:

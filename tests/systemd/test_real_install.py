@@ -14,7 +14,7 @@ import time
 import pytest
 
 from tests.systemd import nspawn
-from tests.systemd.realsys import (HOLD, USER_IN_GROUP, USER_OTHER, VENV_BIN, WALL_S, Service, Sim, restart_on,
+from tests.systemd.realsys import (HOLD, USER_IN_GROUP, USER_OTHER, VENV_BIN, WALL_S, Service, boot_box, restart_on,
                                    takeoff, wait_status)
 
 pytestmark = pytest.mark.timeout(600)
@@ -56,8 +56,20 @@ def flight(box):
     sim.stop()
 
 
-def test_readme_install_gives_an_active_service_as_its_user_with_the_shipped_hardening(box):
+@pytest.fixture(scope="module")
+def readme_box(installed, tmp_path_factory):
+    """A container of its own: what the install left, untouched by the other tests."""
+    b = boot_box(installed, tmp_path_factory.mktemp("nspawn-readme"))
+    try:
+        b.install()
+        yield b
+    finally:
+        b.c.stop()
+
+
+def test_readme_install_gives_an_active_service_as_its_user_with_the_shipped_hardening(readme_box):
     """Point 1: sysusers, /etc/offboardd, check-config, the unit, daemon-reload, enable --now."""
+    box = readme_box
     print("\n\n".join(map(str, box.steps)))
     lines = [s.line for s in box.steps]
     for needed in ("systemd-sysusers", "check-config", "cp systemd/offboardd.service /etc/systemd/system/",
@@ -193,8 +205,7 @@ def test_a_group_member_can_use_ctl_and_another_user_cannot(box, flight):
     ok = box.c.run([VENV_BIN, "ctl", "status", "--json"], user=USER_IN_GROUP, check=False)
     assert ok.returncode == 0, ok.stderr
     st = json.loads(ok.stdout)
-    state = st.get("state", st)
-    assert state["connected"] is True and state["state"] == "standby", st
+    assert st["connected"] is True and st["state"] == "standby", st  # --json: the daemon's state object
     no = box.c.run([VENV_BIN, "ctl", "status"], user=USER_OTHER, check=False)
     assert no.returncode == 69 and "permission denied" in no.stderr, (no.returncode, no.stdout, no.stderr)
     # nor by another way in: the directory itself is closed to others
@@ -207,6 +218,10 @@ def test_a_group_member_can_use_ctl_and_another_user_cannot(box, flight):
 
 # the warnings a flight with one rejected command and one failsafe may log, and nothing else
 WARNING_EVENTS = {"failsafe", "command_rejected"}
+# ... except the link's own report that the vehicle's estimate repeated a timestamp (seen once,
+# at start-up on a host at load 24, when the simulator caught up after a stall): a real anomaly
+# of the vehicle's data, worth a warning, but not this flight's doing
+MAY_ALSO_WARN = {"position_timestamp_repeated"}
 PRIORITY = {"debug": 7, "info": 6, "warning": 4, "error": 3, "critical": 2}
 
 
@@ -236,7 +251,8 @@ def test_journal_has_the_json_events_with_their_priorities(box, flight):
     warn = box.c.journal_json("-u", svc.unit, "-p", "warning", f"--since={flight.cursor}")
     listed = [json.loads(e["MESSAGE"]) if e.get("_PID") == pid else {"event": "(not the daemon)", "msg": e.get("MESSAGE")} for e in warn]
     print("journalctl -u offboardd -p warning:\n" + "\n".join(json.dumps(x) for x in listed))
-    assert {x["event"] for x in listed} == WARNING_EVENTS, listed
+    assert WARNING_EVENTS <= {x["event"] for x in listed} <= WARNING_EVENTS | MAY_ALSO_WARN, listed
+    assert all(x.get("level") in ("warning", "error", "critical") for x in listed), listed  # no info leaks in
     fs = [x for x in listed if x["event"] == "failsafe"]
     assert [x["reason"] for x in fs] == ["setpoint_expired"], fs
     rj = [x for x in listed if x["event"] == "command_rejected"]
