@@ -4,8 +4,8 @@ Each row (tests/reliability/matrix.py) starts a fresh daemon + sim (real MAVLink
 loopback), flies to a hover, injects one fault and judges the outcome on the sim's ground
 truth and clock. Rows the sim cannot inject are listed as "not injected: needs ...".
 
-    /work/venv/bin/python bench/fault_matrix.py                 # all rows, writes the doc
-    /work/venv/bin/python bench/fault_matrix.py --only sigkill loop_stall --no-write
+    .venv/bin/python bench/fault_matrix.py                 # all rows, writes the doc
+    .venv/bin/python bench/fault_matrix.py --only sigkill loop_stall --no-write
 
 Last line: ``fault_matrix rows=N passed=P failed=F not_injected=K wall_s=...``.
 """
@@ -63,6 +63,14 @@ def render(results: list[tuple[Row, Result]], wall_s: float, soak_section: str, 
         "  quadrotor on three motors cannot fly), the expected mode within the bound, the daemon still",
         "  running and answering `status` (except after SIGKILL), and the failsafe reason recorded.",
         "- Rows injected at the vehicle boundary (the sim cannot produce the fault) say so under *How*.",
+        "- **One outcome per row.** A degraded-link row (delay, packet loss) has its outcome decided before",
+        "  it flies, from the fault's size against the daemon's own configured bounds",
+        "  (`tests/reliability/matrix.py` `decide()`): *keeps flying* when every size is at most bound / 2,",
+        "  *fails safe* (that bound's reason) when one is at least 2 x its bound (1.5 for the 1 Hz heartbeat",
+        "  against `link_lost_s`); a size in between is not a row. Sizes are deterministic: a fixed delay, and",
+        "  a loss *pattern* (of every n datagrams of each message id the first k are lost, so a stream at f Hz",
+        "  has gaps of exactly (k + 1) / f s) instead of a random percentage. The rule, with its numbers, is",
+        "  under *Expected*; both sides of each bound are rows.",
         "",
         "| Fault | How injected | Expected | Bound (s) | Time to safe (s) | Result | Measured / reason |",
         "|---|---|---|---|---|---|---|",
@@ -73,7 +81,8 @@ def render(results: list[tuple[Row, Result]], wall_s: float, soak_section: str, 
         detail = r.detail
         if r.reasons:
             detail += f" [reasons: {', '.join(x for x in r.reasons if x)}]"
-        out.append(f"| {_cell(row.fault)} | {_cell(row.how)} | {_cell(row.expected)} | {bound} | {t} | {verdict(r)} | {_cell(detail)} |")
+        expected = row.expected + (f" (rule: {row.outcome.rule})" if getattr(row, "outcome", None) is not None else "")
+        out.append(f"| {_cell(row.fault)} | {_cell(row.how)} | {_cell(expected)} | {bound} | {t} | {verdict(r)} | {_cell(detail)} |")
     out += ["", "## Not injected", ""]
     nots = [(row, r) for row, r in results if not r.injected]
     out += [f"- {row.fault}: not injected: needs {row.needs}" for row, _ in nots] or ["- none"]
@@ -130,6 +139,9 @@ def main() -> int:
     from daemon.logging_setup import setup_logging
 
     setup_logging(level="error", fmt="console", stream=sys.stderr)  # the in-process daemons' own logs
+    from tests.conftest import production_priority
+
+    production_priority()  # the daemon's production Nice=-5, as in the test suite
     t0 = time.monotonic()
 
     def show(row: Row, r: Result) -> None:

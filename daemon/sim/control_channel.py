@@ -29,7 +29,8 @@ from daemon.sim.runner import Autopilot
 FAULTS = {
     "link_drop": "on: bool=true, link: onboard|gcs|all=onboard -- nothing in or out",
     "link_delay": "delay_s: float>=0, link -- added one-way latency",
-    "packet_loss": "pct: 0..100, link -- random datagram loss each way",
+    "packet_loss": "pct: 0..100, link -- random datagram loss each way; or drop: k, of: n -- of every n "
+                   "datagrams of each message id, each way, the first k are lost (deterministic)",
     "heartbeat_stop": "on: bool=true, link -- HEARTBEAT not sent",
     "position_stop": "on: bool=true, link -- LOCAL_POSITION_NED/ODOMETRY/GLOBAL_POSITION_INT not sent",
     "position_freeze": "on: bool=true, link -- position messages repeat their last content",
@@ -202,9 +203,16 @@ class ControlHandler:
             for lk in links:
                 lk.faults.delay_s = d
         elif fault == "packet_loss":
-            pct = _num(req, "pct", None, 0.0, 100.0)
-            for lk in links:
-                lk.faults.loss_pct = pct
+            if "of" in req:  # the deterministic pattern
+                of = int(_num(req, "of", None, 0.0, 1000.0))
+                drop = int(_num(req, "drop", None, 0.0, float(of)))
+                for lk in links:
+                    lk.faults.loss_drop, lk.faults.loss_of = drop, of
+                    lk._pattern_count.clear()
+            else:
+                pct = _num(req, "pct", None, 0.0, 100.0)
+                for lk in links:
+                    lk.faults.loss_pct = pct
         elif fault == "heartbeat_stop":
             for lk in links:
                 lk.faults.heartbeats = not on

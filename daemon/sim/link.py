@@ -181,11 +181,17 @@ class LinkFaults:
     drop: bool = False  # nothing in, nothing out
     delay_s: float = 0.0  # added one-way latency, both directions
     loss_pct: float = 0.0  # random datagram loss, each direction
+    # deterministic loss (the fault matrix: an outcome that does not depend on the dice): of every
+    # ``loss_of`` consecutive datagrams of one message id, each direction, the first ``loss_drop``
+    # are lost; so a stream at f Hz has gaps of exactly (loss_drop + 1) / f s
+    loss_drop: int = 0
+    loss_of: int = 0
     heartbeats: bool = True  # False: HEARTBEAT not sent (MAVSDK declares loss after 3 s)
     position_stream: str = "normal"  # "normal" | "stopped" | "frozen"
 
     def as_dict(self) -> dict[str, Any]:
         return {"drop": self.drop, "delay_s": self.delay_s, "loss_pct": self.loss_pct,
+                "loss_pattern": [self.loss_drop, self.loss_of] if self.loss_of else None,
                 "heartbeats": self.heartbeats, "position_stream": self.position_stream}
 
 
@@ -239,6 +245,7 @@ class MavlinkLink:
         self._delayed_out: list[tuple[float, int, bytes]] = []
         self._delayed_in: list[tuple[float, int, bytes, tuple[str, int]]] = []
         self._seq = 0
+        self._pattern_count: dict[tuple[str, int], int] = {}  # (direction, msgid) -> datagrams seen
         self.param_queue: list[int] = []  # indices still to send for PARAM_REQUEST_LIST
         self.frozen: dict[str, Any] = {}  # last position messages, for the "frozen" fault
         self.peer_seen_t: float | None = None
@@ -250,9 +257,20 @@ class MavlinkLink:
         return self.sock.fileno()
 
     # -- transport -----------------------------------------------------------------------
+    def _pattern_lost(self, buf: bytes, direction: str) -> bool:
+        """The deterministic loss pattern, counted per message id (MAVLink v2 or v1 framing)."""
+        f = self.faults
+        if f.loss_of <= 0 or f.loss_drop <= 0 or len(buf) < 10:
+            return False
+        msgid = int.from_bytes(buf[7:10], "little") if buf[0] == 0xFD else buf[5]
+        key = (direction, msgid)
+        k = self._pattern_count.get(key, 0)
+        self._pattern_count[key] = k + 1
+        return k % f.loss_of < f.loss_drop
+
     def _emit(self, buf: bytes) -> None:
         f = self.faults
-        if f.drop or (f.loss_pct > 0 and self.rng.random() * 100.0 < f.loss_pct):
+        if f.drop or (f.loss_pct > 0 and self.rng.random() * 100.0 < f.loss_pct) or self._pattern_lost(buf, "out"):
             self.stats.dropped_out += 1
             return
         if f.delay_s > 0:
@@ -290,7 +308,7 @@ class MavlinkLink:
             except OSError:
                 break
             f = self.faults
-            if f.drop or (f.loss_pct > 0 and self.rng.random() * 100.0 < f.loss_pct):
+            if f.drop or (f.loss_pct > 0 and self.rng.random() * 100.0 < f.loss_pct) or self._pattern_lost(data, "in"):
                 self.stats.dropped_in += 1
                 continue
             if f.delay_s > 0:

@@ -51,6 +51,66 @@ class Result:
     injected: bool = True
 
 
+# ---------------------------------------------------------------------------- the outcome rule
+# A degraded-link fault has ONE expected outcome, decided before the row flies from the fault's
+# size against the daemon's own configured bounds (``failsafe.*`` of the config the row flies):
+#
+#   keeps flying  when every size <= bound / margin   (well inside every bound)
+#   fails safe    when some size  >= bound * margin   (well beyond one: that one's reason)
+#
+# A size between bound / margin and bound * margin is not a row: its outcome would depend on
+# the host's timing (run to run it could go either way, and a regression from one to the other
+# could not be seen). The sizes are deterministic (a fixed delay; a loss PATTERN, not a random
+# percentage: of every n datagrams of each message id the first k are lost, so a stream at f Hz
+# has gaps of exactly (k + 1) / f s), so the comparison is exact. Both sides of each bound are
+# rows. The same Outcome / decide() serve any vehicle (the real-PX4 matrix computes its sizes
+# from PX4's rates the same way).
+KEEPS_FLYING = "keeps flying"
+FAILS_SAFE = "fails safe"
+MARGIN = 2.0
+
+
+@dataclass(frozen=True)
+class Size:
+    """One quantity a fault produces, and the configured bound it is judged against."""
+
+    what: str  # e.g. "TIMESYNC round trip"
+    value_s: float  # the fault's size
+    bound: str  # the config key, e.g. "failsafe.link_latency_max_s"
+    bound_s: float  # its value in the config the row flies
+    reason: str  # the failsafe reason when it is crossed
+    margin: float = MARGIN  # how far inside / beyond the bound counts as clear (>= 1.5)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    kind: str  # KEEPS_FLYING | FAILS_SAFE
+    reason: str | None  # the failsafe reason the daemon must record (FAILS_SAFE)
+    rule: str  # the comparisons that decided it, with the numbers (goes into docs/RELIABILITY.md)
+
+
+class NotARow(ValueError):
+    """A fault size too close to its bound to have one outcome."""
+
+
+def decide(sizes: list[Size]) -> Outcome:
+    """The outcome of a fault of these sizes. The first size (in the order given: give them in
+    the order they would trip) that is clearly beyond its bound decides the reason."""
+    rules = []
+    beyond = None
+    for z in sizes:
+        if z.value_s >= z.bound_s * z.margin:
+            rules.append(f"{z.what} {z.value_s:g} s >= {z.margin:g} x {z.bound} {z.bound_s:g} s")
+            beyond = beyond or z
+        elif z.value_s <= z.bound_s / z.margin:
+            rules.append(f"{z.what} {z.value_s:g} s <= {z.bound} {z.bound_s:g} s / {z.margin:g}")
+        else:
+            raise NotARow(f"{z.what} {z.value_s:g} s is within a factor {z.margin:g} of {z.bound} {z.bound_s:g} s")
+    if beyond is not None:
+        return Outcome(FAILS_SAFE, beyond.reason, "; ".join(rules))
+    return Outcome(KEEPS_FLYING, None, "; ".join(rules))
+
+
 @dataclass(frozen=True)
 class Row:
     name: str
@@ -61,6 +121,7 @@ class Row:
     run: Callable[[], Awaitable[Result]] | None
     needs: str = ""
     short: bool = False  # in the test suite's short matrix
+    outcome: Outcome | None = None  # decided by the rule above (degraded-link rows)
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -311,31 +372,75 @@ async def row_estimate_invalid() -> Result:
     return await body()
 
 
-def _keeps_flying(fault: str, kw: dict[str, Any], seconds: float, max_dev_m: float):
-    """Degraded link: either keeps flying within max_dev_m, or fails safe to Hold; never a crash."""
+def _degraded_link(fault: str, kw: dict[str, Any], outcome: Outcome, seconds: float, max_dev_m: float, bound_s: float):
+    """A degraded link for ``seconds``: the row's one outcome (see decide()), nothing else.
+    KEEPS_FLYING: engaged in OFFBOARD throughout, no failsafe, ground truth within max_dev_m.
+    FAILS_SAFE: Hold within bound_s (sim time) with exactly the expected failsafe reason."""
 
     @inproc()
     async def body(h: Harness, track: Track) -> Result:
         t0 = (await now_sim(h))["t_s"]
         await h.inject(fault, **kw)
+        if outcome.kind == FAILS_SAFE:
+            dt = await reach_mode(h, (HOLD,), t0, bound_s, track)
+            await h.until_state(lambda a: a.sv.last_failsafe is not None, 5.0)
+            reason = failsafe_reason(h)
+            check(reason == outcome.reason, f"failed safe by {reason}, the rule says {outcome.reason} ({outcome.rule})")
+            await h.inject("clear")
+            await braked(h, track)
+            await daemon_alive(h)
+            return Result(True, dt, f"{reason} -> Hold after {dt:.2f} s; max dev {track.max_dev_m:.2f} m", (reason,))  # type: ignore[arg-type]
         await watch_for(h, seconds, track)
-        await h.inject("clear")
-        await watch_for(h, 1.0, track)
         reason = failsafe_reason(h)
-        if h.app.sv.state == S.State.ENGAGED:
-            check(track.modes == ["OFFBOARD"], f"modes {track.modes}")
-            check(track.max_dev_m <= max_dev_m, f"kept flying but moved {track.max_dev_m:.2f} m > {max_dev_m} m")
-            out = f"kept flying OFFBOARD for {seconds:.0f} s, max dev {track.max_dev_m:.2f} m"
-            t_safe = None
-        else:
-            check(HOLD in track.modes or LAND in track.modes, f"left engaged without Hold/Land: {track.modes}")
-            check(reason is not None, "left engaged without a failsafe reason")
-            out = f"failed safe ({reason}) -> {track.modes}; max dev {track.max_dev_m:.2f} m"
-            t_safe = min(track.first_t[m] for m in (HOLD, LAND) if m in track.first_t) - t0
+        await h.inject("clear")
+        fs = h.app.sv.last_failsafe
+        check(reason is None and h.app.sv.state == S.State.ENGAGED,
+              f"failed safe by {reason} ({fs.value:.3f} vs bound {fs.bound:g}; {h.app.sv.state.value}); "  # type: ignore[union-attr]
+              f"the rule says it keeps flying ({outcome.rule})")
+        check(track.modes == ["OFFBOARD"], f"modes {track.modes}")
+        check(track.max_dev_m <= max_dev_m, f"kept flying but moved {track.max_dev_m:.2f} m > {max_dev_m} m")
         await daemon_alive(h)
-        return Result(True, t_safe, out, (reason,) if reason else ())
+        return Result(True, None, f"kept flying OFFBOARD for {seconds:g} s, max dev {track.max_dev_m:.2f} m")
 
     return body
+
+
+def _cfg() -> Any:
+    from daemon.config import loads
+
+    return loads(BASE_CONFIG, "matrix.yaml")  # what the rows fly (inproc() adds nothing to it)
+
+
+def _delay_row(name: str, delay_s: float, seconds: float = 10.0) -> Row:
+    """A one-way delay d both ways (the sim delays both directions): the TIMESYNC round trip is
+    2 d, judged against failsafe.link_latency_max_s. (Position samples arrive late but steadily:
+    their age on arrival does not grow, so position_stale_s is not the bound a delay crosses.)"""
+    fs = _cfg().failsafe
+    out = decide([Size("TIMESYNC round trip", 2 * delay_s, "failsafe.link_latency_max_s", fs.link_latency_max_s, "link_latency")])
+    # 3 answers in a row over the bound, TIMESYNC about 1 Hz: up to ~4 s after the injection
+    bound = 4.0 + 2 * delay_s
+    return Row(name, f"telemetry delayed {delay_s * 1e3:g} ms", f"sim link_delay delay_s={delay_s:g} both ways for {seconds:g} s",
+               (f"{out.kind}: " + ("Hold by link_latency" if out.kind == FAILS_SAFE else "OFFBOARD within 0.5 m, no failsafe")),
+               bound if out.kind == FAILS_SAFE else None, _degraded_link("link_delay", {"delay_s": delay_s}, out, seconds, 0.5, bound),
+               outcome=out)
+
+
+def _loss_row(name: str, drop: int, of: int, seconds: float = 10.0, short: bool = False) -> Row:
+    """Of every ``of`` datagrams of each message id, each way, the first ``drop`` are lost: the
+    position stream (ODOMETRY at the control rate) then has gaps of (drop + 1) / rate, judged
+    against failsafe.position_stale_s; the heartbeat (1 Hz) gaps of (drop + 1) s, against
+    failsafe.link_lost_s. The heartbeat side's margin is 1.5 (one lost heartbeat already makes
+    a 2 s gap against the 3 s bound)."""
+    cfg = _cfg()
+    fs, rate = cfg.failsafe, cfg.control.rate_hz
+    out = decide([Size("position sample gap", (drop + 1) / rate, "failsafe.position_stale_s", fs.position_stale_s, "position_stale"),
+                  Size("heartbeat gap", (drop + 1) * 1.0, "failsafe.link_lost_s", fs.link_lost_s, "link_lost", margin=1.5)])
+    bound = (fs.position_stale_s if out.reason == "position_stale" else fs.link_lost_s) + 1.5
+    return Row(name, f"packet loss {drop} of every {of} ({100 * drop / of:.0f} %)",
+               f"sim packet_loss drop={drop} of={of} (each message id, each way) for {seconds:g} s",
+               f"{out.kind}: " + (f"Hold by {out.reason}" if out.kind == FAILS_SAFE else "OFFBOARD within 0.5 m, no failsafe"),
+               bound if out.kind == FAILS_SAFE else None,
+               _degraded_link("packet_loss", {"drop": drop, "of": of}, out, seconds, 0.5, bound), short=short, outcome=out)
 
 
 async def row_mode_switch() -> Result:
@@ -519,18 +624,27 @@ async def row_motor_failure() -> Result:
                       f"daemon stopped commanding ({h.app.sv.state.value}, {reason}), still running", (str(reason),))
 
 
+GUST_E_M_S, GUST_M_S = 4.0, 1.0
+
+
 async def row_gust() -> Result:
+    """One outcome: a wind the controller holds against keeps flying, the tracking error (ground
+    truth from the hold point) under half of failsafe.tracking_error_max_m, so tracking_error
+    cannot trip. (8 m/s with 4 m/s gusts blew it 6-7 m off, next to the 5 m bound: either
+    outcome, run to run; not a row.)"""
     @inproc()
     async def body(h: Harness, track: Track) -> Result:
-        await h.inject("wind", n=0.0, e=8.0, d=0.0, gust=4.0)
+        half = h.app.cfg.failsafe.tracking_error_max_m / 2
+        await h.inject("wind", n=0.0, e=GUST_E_M_S, d=0.0, gust=GUST_M_S)
         await watch_for(h, 8.0, track)
         await h.inject("wind", n=0.0, e=0.0, d=0.0, gust=0.0)
         await braked(h, track)
         reason = failsafe_reason(h)
-        check(h.app.sv.state == S.State.ENGAGED or HOLD in track.modes, f"neither flying nor Hold: {track.modes}")
+        check(h.app.sv.state == S.State.ENGAGED and track.modes == ["OFFBOARD"] and reason is None,
+              f"did not keep flying: {h.app.sv.state.value} {track.modes} {reason}")
+        check(track.max_dev_m < half, f"blown {track.max_dev_m:.2f} m off: not clear of tracking_error_max_m / 2 = {half:g} m")
         await daemon_alive(h)
-        what = "kept flying" if h.app.sv.state == S.State.ENGAGED else f"failsafe {reason} -> Hold"
-        return Result(True, None, f"8 m/s + 4 m/s gusts: {what}; max dev {track.max_dev_m:.2f} m", (reason,) if reason else ())
+        return Result(True, None, f"{GUST_E_M_S:g} m/s + {GUST_M_S:g} m/s gusts: kept flying; max dev {track.max_dev_m:.2f} m (< {half:g} m)")
 
     return await body()
 
@@ -727,12 +841,11 @@ ROWS: tuple[Row, ...] = (
     Row("estimate_invalid", "estimate invalid", "sim estimate_invalid (estimator declares position invalid; PX4 then stops LOCAL_POSITION_NED)",
         "failsafe with action Land; the vehicle leaves OFFBOARD and comes down (Land, or PX4's own failsafe without a position) and lands without a crash", 1.5,
         row_estimate_invalid),
-    Row("telemetry_delay_200ms", "telemetry delayed 200 ms", "sim link_delay delay_s=0.2 for 10 s (the sim delays both directions: 0.4 s round trip)",
-        "keeps flying OFFBOARD within 0.5 m (or fails safe to Hold); no crash", None, _keeps_flying("link_delay", {"delay_s": 0.2}, 10.0, 0.5)),
-    Row("packet_loss_20", "packet loss 20 %", "sim packet_loss pct=20 each way for 10 s",
-        "keeps flying within 0.5 m (or fails safe to Hold); no crash", None, _keeps_flying("packet_loss", {"pct": 20.0}, 10.0, 0.5)),
-    Row("packet_loss_50", "packet loss 50 %", "sim packet_loss pct=50 each way for 10 s",
-        "keeps flying within 1 m or fails safe to Hold; no crash", None, _keeps_flying("packet_loss", {"pct": 50.0}, 10.0, 1.0)),
+    _delay_row("telemetry_delay_30ms", 0.03),
+    _delay_row("telemetry_delay_200ms", 0.2),
+    _loss_row("packet_loss_1_of_2", 1, 2, short=True),
+    _loss_row("packet_loss_5_of_6", 5, 6, short=True),
+    _loss_row("packet_loss_29_of_30", 29, 30),
     Row("pilot_mode_switch", "PX4 leaves OFFBOARD: mode switch", "sim mode_switch POSCTL (pilot's switch)",
         "released, pilot not fought for 3 s", 1.5, row_mode_switch),
     Row("pilot_rc_override", "PX4 leaves OFFBOARD: RC override", "COM_RC_OVERRIDE=3, sim sticks roll 0.6",
@@ -749,8 +862,8 @@ ROWS: tuple[Row, ...] = (
         "Land (daemon battery_low or PX4's battery failsafe), landed without crash", 8.0, row_battery),
     Row("motor_failure", "motor failure", "sim motor_fail motor=0",
         "daemon stops commanding (failsafe/released), keeps running; a quad on 3 motors crashes (physics)", None, row_motor_failure),
-    Row("strong_gust", "strong gust", "sim wind e=8 m/s gust=4 m/s for 8 s",
-        "no crash; keeps flying or tracking_error -> Hold", None, row_gust),
+    Row("gust", "gust", f"sim wind e={GUST_E_M_S:g} m/s gust={GUST_M_S:g} m/s for 8 s",
+        "keeps flying: OFFBOARD, no failsafe, blown off by less than failsafe.tracking_error_max_m / 2", None, row_gust),
     Row("loop_stall", "event loop stalled 0.6 s", "time.sleep(0.6) inside the daemon's event loop",
         "watchdog (a thread) stops the stream during the stall: Hold before the loop resumes (< 0.6 s), loop_stalled, no silent re-take", 0.6, row_loop_stall),
     Row("sigkill", "daemon SIGKILLed mid-flight", "SIGKILL to `offboardd run`, then a second `offboardd run` on the same socket/port",
