@@ -156,9 +156,9 @@ LAW_PATCHES = [
     "constrainxy", "ground", "htereset", "hoverrescale", "bodyz_yaw",
 ]
 
-LAW_MUTANTS = tuple(Mutant(f"law_{n}", f"control law step {n}", path, ((old, new),), CONTROL_TESTS, 300.0, group="law")
+LAW_MUTANTS = tuple(Mutant(f"law_{n}", f"control law step {n}", path, ((old, new),), ("tests/control",), 420.0, group="law")
                     for n, path, old, new in LAW) + tuple(
-    Mutant(f"law_{n}", f"control law step {n} (function replaced)", "", (), CONTROL_TESTS, 300.0, group="law", patch=n)
+    Mutant(f"law_{n}", f"control law step {n} (function replaced)", "", (), ("tests/control",), 420.0, group="law", patch=n)
     for n in LAW_PATCHES)
 
 
