@@ -368,7 +368,7 @@ def run_mutant(m: Mutant, quiet: bool = False) -> Outcome:
                    MUT_PATCH=m.patch)
         env.pop("PYTEST_XDIST_WORKER", None)
         cmd = [sys.executable, "-m", "pytest", *m.tests, "-v", "-n", "0", "-p", "no:cacheprovider", "--hypothesis-seed=0",
-               "-o", "addopts=", "--timeout", str(int(m.budget_s))] + (["-p", "mutants"] if m.patch else [])
+               "--hypothesis-profile=mutants", "-o", "addopts=", "--timeout", str(int(m.budget_s))] + (["-p", "mutants"] if m.patch else [])
         proc = subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 start_new_session=True)
         end = time.monotonic() + m.budget_s

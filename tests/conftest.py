@@ -24,6 +24,11 @@ import tempfile
 from collections.abc import Iterator
 
 import pytest
+from hypothesis import Phase, settings
+
+# bench/mutants.py runs the tests with --hypothesis-profile=mutants: a property that fails is
+# reported as failed at once, without shrinking its example (minutes, in a live flight)
+settings.register_profile("mutants", phases=[Phase.explicit, Phase.reuse, Phase.generate])
 
 _RUN_DIR_ENV = "OFFBOARDD_TEST_RUN_TMP"  # set by the controller, inherited by the xdist workers
 _LEFTOVERS_KEY = pytest.StashKey[list]()
