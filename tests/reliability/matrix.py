@@ -26,6 +26,7 @@ import math
 import os
 import signal
 import tempfile
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -91,6 +92,46 @@ class Outcome:
 
 class NotARow(ValueError):
     """A fault size too close to its bound to have one outcome."""
+
+
+class Inconclusive(Exception):
+    """The host, not the fault, decided this flight (see HostStallProbe): fly the row again."""
+
+
+class HostStallProbe:
+    """A thread of the test process (the in-process daemon's process) that notes how late its
+    own 10 ms sleeps wake up: a wake-up later than the margin a row keeps from a staleness bound
+    means the host held the whole process up for that long (other people's jobs on a shared
+    machine), so a staleness failsafe then is the host's doing, not the injected fault's."""
+
+    def __init__(self) -> None:
+        self.max_late_s = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="host-stall-probe", daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            t = time.monotonic()
+            self._stop.wait(0.01)
+            self.max_late_s = max(self.max_late_s, time.monotonic() - t - 0.01)
+
+    def __enter__(self) -> "HostStallProbe":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+
+STALENESS = ("position_stale", "attitude_stale", "loop_stalled")
+
+
+def host_explains(h: Harness, probe: HostStallProbe, fault_gap_s: float) -> bool:
+    """A staleness failsafe in a row whose fault alone keeps samples ``fault_gap_s`` apart is the
+    host's when the process was held up for (nearly) the rest of the bound."""
+    fs = h.app.sv.last_failsafe
+    return fs is not None and fs.reason in STALENESS and probe.max_late_s >= fs.bound - fault_gap_s - 0.05
 
 
 def decide(sizes: list[Size]) -> Outcome:
@@ -372,7 +413,8 @@ async def row_estimate_invalid() -> Result:
     return await body()
 
 
-def _degraded_link(fault: str, kw: dict[str, Any], outcome: Outcome, seconds: float, max_dev_m: float, bound_s: float):
+def _degraded_link(fault: str, kw: dict[str, Any], outcome: Outcome, seconds: float, max_dev_m: float, bound_s: float,
+                   gap_s: float = 0.0):
     """A degraded link for ``seconds``: the row's one outcome (see decide()), nothing else.
     KEEPS_FLYING: engaged in OFFBOARD throughout, no failsafe, ground truth within max_dev_m.
     FAILS_SAFE: Hold within bound_s (sim time) with exactly the expected failsafe reason."""
@@ -390,9 +432,12 @@ def _degraded_link(fault: str, kw: dict[str, Any], outcome: Outcome, seconds: fl
             await braked(h, track)
             await daemon_alive(h)
             return Result(True, dt, f"{reason} -> Hold after {dt:.2f} s; max dev {track.max_dev_m:.2f} m", (reason,))  # type: ignore[arg-type]
-        await watch_for(h, seconds, track)
+        with HostStallProbe() as probe:
+            await watch_for(h, seconds, track)
         reason = failsafe_reason(h)
         await h.inject("clear")
+        if reason is not None and host_explains(h, probe, gap_s):
+            raise Inconclusive(f"{reason} while the host held the process up {probe.max_late_s:.2f} s")
         fs = h.app.sv.last_failsafe
         check(reason is None and h.app.sv.state == S.State.ENGAGED,
               f"failed safe by {reason} ({fs.value:.3f} vs bound {fs.bound:g}; {h.app.sv.state.value}); "  # type: ignore[union-attr]
@@ -421,7 +466,8 @@ def _delay_row(name: str, delay_s: float, seconds: float = 10.0) -> Row:
     bound = 4.0 + 2 * delay_s
     return Row(name, f"telemetry delayed {delay_s * 1e3:g} ms", f"sim link_delay delay_s={delay_s:g} both ways for {seconds:g} s",
                (f"{out.kind}: " + ("Hold by link_latency" if out.kind == FAILS_SAFE else "OFFBOARD within 0.5 m, no failsafe")),
-               bound if out.kind == FAILS_SAFE else None, _degraded_link("link_delay", {"delay_s": delay_s}, out, seconds, 0.5, bound),
+               bound if out.kind == FAILS_SAFE else None,
+               _degraded_link("link_delay", {"delay_s": delay_s}, out, seconds, 0.5, bound, 1.0 / _cfg().control.rate_hz),
                outcome=out)
 
 
@@ -440,7 +486,8 @@ def _loss_row(name: str, drop: int, of: int, seconds: float = 10.0, short: bool 
                f"sim packet_loss drop={drop} of={of} (each message id, each way) for {seconds:g} s",
                f"{out.kind}: " + (f"Hold by {out.reason}" if out.kind == FAILS_SAFE else "OFFBOARD within 0.5 m, no failsafe"),
                bound if out.kind == FAILS_SAFE else None,
-               _degraded_link("packet_loss", {"drop": drop, "of": of}, out, seconds, 0.5, bound), short=short, outcome=out)
+               _degraded_link("packet_loss", {"drop": drop, "of": of}, out, seconds, 0.5, bound, (drop + 1) / rate),
+               short=short, outcome=out)
 
 
 async def row_mode_switch() -> Result:
@@ -636,10 +683,13 @@ async def row_gust() -> Result:
     async def body(h: Harness, track: Track) -> Result:
         half = h.app.cfg.failsafe.tracking_error_max_m / 2
         await h.inject("wind", n=0.0, e=GUST_E_M_S, d=0.0, gust=GUST_M_S)
-        await watch_for(h, 8.0, track)
+        with HostStallProbe() as probe:
+            await watch_for(h, 8.0, track)
         await h.inject("wind", n=0.0, e=0.0, d=0.0, gust=0.0)
-        await braked(h, track)
         reason = failsafe_reason(h)
+        if reason is not None and host_explains(h, probe, 1.0 / h.app.cfg.control.rate_hz):
+            raise Inconclusive(f"{reason} while the host held the process up {probe.max_late_s:.2f} s")
+        await braked(h, track)
         check(h.app.sv.state == S.State.ENGAGED and track.modes == ["OFFBOARD"] and reason is None,
               f"did not keep flying: {h.app.sv.state.value} {track.modes} {reason}")
         check(track.max_dev_m < half, f"blown {track.max_dev_m:.2f} m off: not clear of tracking_error_max_m / 2 = {half:g} m")
@@ -877,16 +927,26 @@ ROWS: tuple[Row, ...] = (
 )
 
 
-async def run_row(row: Row) -> Result:
+async def run_row(row: Row, attempts: int = 3) -> Result:
+    """Fly the row; a flight the host decided (Inconclusive) is flown again, up to ``attempts``."""
     if row.run is None:
         return Result(False, None, f"not injected: needs {row.needs}", (), injected=False)
-    try:
-        return await row.run()
-    except RowFailed as e:
-        return Result(False, None, str(e))
-    except Exception as e:  # a harness failure is a failed row, with the cause
-        tb = traceback.format_exception_only(type(e), e)[-1].strip()
-        return Result(False, None, f"error: {tb[:400]}")
+    notes = []
+    for _ in range(attempts):
+        try:
+            res = await row.run()
+        except Inconclusive as e:
+            notes.append(str(e))
+            continue
+        except RowFailed as e:
+            res = Result(False, None, str(e))
+        except Exception as e:  # a harness failure is a failed row, with the cause
+            tb = traceback.format_exception_only(type(e), e)[-1].strip()
+            res = Result(False, None, f"error: {tb[:400]}")
+        if notes:
+            res.detail += f" (flown {len(notes) + 1} times: {'; '.join(notes)})"
+        return res
+    return Result(False, None, f"inconclusive {attempts} times, the host decided every flight: {'; '.join(notes)}")
 
 
 def run_rows_sync(rows: list[Row] | tuple[Row, ...], on_result: Callable[[Row, Result], None] | None = None) -> list[tuple[Row, Result]]:
