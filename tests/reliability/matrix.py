@@ -99,13 +99,18 @@ class Inconclusive(Exception):
 
 
 class HostStallProbe:
-    """A thread of the test process (the in-process daemon's process) that notes how late its
-    own 10 ms sleeps wake up: a wake-up later than the margin a row keeps from a staleness bound
-    means the host held the whole process up for that long (other people's jobs on a shared
-    machine), so a staleness failsafe then is the host's doing, not the injected fault's."""
+    """Evidence that the host, not the fault, held things up: a thread of the test process (the
+    in-process daemon's process) notes how late its own 10 ms sleeps wake up, and the simulated
+    vehicle reports the sim time it had to skip (``slipped_s``: it fell more than 100 ms behind
+    the wall clock). A stall longer than the margin a row keeps from a staleness bound means the
+    host (other people's jobs on a shared machine) held the daemon or the vehicle up for that
+    long, so a staleness failsafe then is the host's doing, not the injected fault's."""
 
-    def __init__(self) -> None:
+    def __init__(self, h: "Harness | None" = None) -> None:
+        self.h = h
         self.max_late_s = 0.0
+        self.sim_slipped_s = 0.0
+        self._slip0 = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="host-stall-probe", daemon=True)
 
@@ -115,13 +120,27 @@ class HostStallProbe:
             self._stop.wait(0.01)
             self.max_late_s = max(self.max_late_s, time.monotonic() - t - 0.01)
 
+    def _slipped(self) -> float:
+        loop = self.h.sim.control.status().get("loop") if self.h is not None else None
+        return float(loop["slipped_s"]) if loop else 0.0
+
     def __enter__(self) -> "HostStallProbe":
+        self._slip0 = self._slipped()
         self._thread.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join(1.0)
+        self.sim_slipped_s = self._slipped() - self._slip0
+
+    @property
+    def stall_s(self) -> float:
+        """The longest hold-up the evidence can show (the sim runs 100 ms behind before it skips)."""
+        return max(self.max_late_s, self.sim_slipped_s + 0.1 if self.sim_slipped_s > 0 else 0.0)
+
+    def __str__(self) -> str:
+        return f"process held up {self.max_late_s:.2f} s, vehicle skipped {self.sim_slipped_s:.2f} s"
 
 
 STALENESS = ("position_stale", "attitude_stale", "loop_stalled")
@@ -131,7 +150,9 @@ def host_explains(h: Harness, probe: HostStallProbe, fault_gap_s: float) -> bool
     """A staleness failsafe in a row whose fault alone keeps samples ``fault_gap_s`` apart is the
     host's when the process was held up for (nearly) the rest of the bound."""
     fs = h.app.sv.last_failsafe
-    return fs is not None and fs.reason in STALENESS and probe.max_late_s >= fs.bound - fault_gap_s - 0.05
+    if fs is None:  # released: PX4's own offboard loss needs COM_OF_LOSS_T without setpoints
+        return h.app.sv.state == S.State.RELEASED and probe.stall_s >= 0.9
+    return fs.reason in STALENESS and probe.stall_s >= fs.bound - fault_gap_s - 0.05
 
 
 def decide(sizes: list[Size]) -> Outcome:
@@ -432,15 +453,19 @@ def _degraded_link(fault: str, kw: dict[str, Any], outcome: Outcome, seconds: fl
             await braked(h, track)
             await daemon_alive(h)
             return Result(True, dt, f"{reason} -> Hold after {dt:.2f} s; max dev {track.max_dev_m:.2f} m", (reason,))  # type: ignore[arg-type]
-        with HostStallProbe() as probe:
+        with HostStallProbe(h) as probe:
             await watch_for(h, seconds, track)
         reason = failsafe_reason(h)
         await h.inject("clear")
-        if reason is not None and host_explains(h, probe, gap_s):
-            raise Inconclusive(f"{reason} while the host held the process up {probe.max_late_s:.2f} s")
+        if h.app.sv.state != S.State.ENGAGED and host_explains(h, probe, gap_s):
+            raise Inconclusive(f"{reason or h.app.sv.released_by} while the host stalled: {probe}")
         fs = h.app.sv.last_failsafe
+        what = f"{reason} ({fs.value:.3f} vs bound {fs.bound:g})" if fs is not None else f"released by {h.app.sv.released_by}"
+        if h.app.sv.state != S.State.ENGAGED:
+            evs = [e for e in (await asyncio.to_thread(h.sim.control.events))[0] if e.get("event") in ("failsafe", "mode")][-3:]
+            what += f"; vehicle events {evs}"
         check(reason is None and h.app.sv.state == S.State.ENGAGED,
-              f"failed safe by {reason} ({fs.value:.3f} vs bound {fs.bound:g}; {h.app.sv.state.value}); "  # type: ignore[union-attr]
+              f"did not keep flying: {what}, daemon {h.app.sv.state.value}, modes {track.modes}, {probe}; "
               f"the rule says it keeps flying ({outcome.rule})")
         check(track.modes == ["OFFBOARD"], f"modes {track.modes}")
         check(track.max_dev_m <= max_dev_m, f"kept flying but moved {track.max_dev_m:.2f} m > {max_dev_m} m")
@@ -683,12 +708,12 @@ async def row_gust() -> Result:
     async def body(h: Harness, track: Track) -> Result:
         half = h.app.cfg.failsafe.tracking_error_max_m / 2
         await h.inject("wind", n=0.0, e=GUST_E_M_S, d=0.0, gust=GUST_M_S)
-        with HostStallProbe() as probe:
+        with HostStallProbe(h) as probe:
             await watch_for(h, 8.0, track)
         await h.inject("wind", n=0.0, e=0.0, d=0.0, gust=0.0)
         reason = failsafe_reason(h)
-        if reason is not None and host_explains(h, probe, 1.0 / h.app.cfg.control.rate_hz):
-            raise Inconclusive(f"{reason} while the host held the process up {probe.max_late_s:.2f} s")
+        if h.app.sv.state != S.State.ENGAGED and host_explains(h, probe, 1.0 / h.app.cfg.control.rate_hz):
+            raise Inconclusive(f"{reason or h.app.sv.released_by} while the host stalled: {probe}")
         await braked(h, track)
         check(h.app.sv.state == S.State.ENGAGED and track.modes == ["OFFBOARD"] and reason is None,
               f"did not keep flying: {h.app.sv.state.value} {track.modes} {reason}")
