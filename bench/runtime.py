@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import contextlib
 import os
 import sys
 import time
@@ -206,12 +207,15 @@ def run_rate(rate: float, seconds: float, idle_s: float, log: Any, baseline: boo
             out["crashed"] = float(tr["crashed"])
             out["sim_slips"] = float((sim.control.status().get("loop") or {}).get("slips", math.nan))
             B.stop_daemon(d)
-        with open(recpath) as f:
-            rec = json.load(f)
-        with open(tappath) as f:
-            taps = json.load(f)
-        for p in (recpath, tappath):
-            os.unlink(p)
+        try:
+            with open(recpath) as f:
+                rec = json.load(f)
+            with open(tappath) as f:
+                taps = json.load(f)
+        finally:
+            for p in (recpath, tappath):
+                with contextlib.suppress(OSError):
+                    os.unlink(p)
     out.update(analyse(rec, taps, w0, w1))
     out["load_after"] = float(B.loadavg().split()[0])
     return out

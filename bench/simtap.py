@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import contextlib
 import os
 import socket
 import struct
@@ -185,6 +186,8 @@ def start_simtap(model: str = "sihsim_quadx", seed: int = 0, params: Mapping[str
         return T.SimHandle(proc, info, stderr_path)
     except BaseException:
         T._kill_group(proc)
+        with contextlib.suppress(OSError):
+            os.unlink(stderr_path)
         raise
 
 
