@@ -19,10 +19,10 @@ Start it with ``start_simtap()`` (same handle as daemon.sim.testing.start_sim).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
-import contextlib
 import os
 import socket
 import struct
