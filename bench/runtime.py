@@ -26,9 +26,9 @@ Last line: ``runtime key=value ...``. Every process started is killed on exit; l
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
-import contextlib
 import os
 import sys
 import time
