@@ -134,7 +134,7 @@ LAW = (
     ("throttle_curve", "daemon/control/sticks.py", "    t = clamp(throttle, 0.0, 1.0)\n", "    t = clamp(throttle, 0.0, 1.0)\n    return thr_min + (thr_max - thr_min) * t\n"),
     ("offboard_idle", "daemon/control/controller.py", "if mode_ok and mode is Mode.OFFBOARD and isinstance(ofb, OffboardSetpoint) and ofb.idle is True:", "if False:"),
     ("wp_advance", "daemon/control/auto.py", "            if dist < radius:", "            if False:"),
-    ("follow_ff", "daemon/control/auto.py", "vel=tv)", "vel=NAN3)"),
+    ("follow_ff", "daemon/control/auto.py", "vel=tv, acc=ta)", "vel=NAN3, acc=ta)"),
     ("ground_yaw", "daemon/control/controller.py", "self._yaw_sp = t.yaw  # do not move yaw while sitting on the ground", "pass"),
     ("hte_update", "daemon/control/hover_thrust_estimator.py", "h = clamp(h + K * innov, 0.1, 0.9)", "pass"),
     ("tilt_comp", "daemon/control/control_math.py", "    collective /= bz[2]\n", ""),
