@@ -1,6 +1,6 @@
 """Runtime of the daemon against the built-in simulated vehicle, over real MAVLink on loopback.
 
-    /work/venv/bin/python bench/runtime.py [--rates 50,100,250] [--seconds 60] [--idle-seconds 20]
+    .venv/bin/python bench/runtime.py [--rates 50,100,250] [--seconds 60] [--idle-seconds 20]
                                            [--soak-minutes 10] [--write-docs]
 
 For each control rate: a fresh simulated vehicle (bench/simtap.py: ``offboardd sim`` with timing
@@ -26,12 +26,16 @@ Last line: ``runtime key=value ...``. Every process started is killed on exit; l
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import signal
+import subprocess
 import sys
+import threading
 import time
-from typing import Any
+from typing import Any, Iterator
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -78,7 +82,7 @@ def match_setpoints(ticks: list[dict[str, Any]], att: list[tuple[float, float, t
     return out
 
 
-def analyse(rec: dict[str, Any], taps: dict[str, Any], w0: float, w1: float) -> dict[str, float]:
+def analyse(rec: dict[str, Any], taps: dict[str, Any] | None, w0: float, w1: float) -> dict[str, float]:
     fields = rec["fields"]
     ticks = [dict(zip(fields, (math.nan if v is None else v for v in row))) for row in rec["ticks"]]
     win = [t for t in ticks if w0 <= t["wall"] <= w1]
@@ -87,19 +91,39 @@ def analyse(rec: dict[str, Any], taps: dict[str, Any], w0: float, w1: float) -> 
         return {"ticks": len(win)}
     period = rec["period_s"]
     span = win[-1]["mono"] - win[0]["mono"]
-    f["rate_hz"] = (len(win) - 1) / span
-    late = [t["late_s"] * 1e3 for t in win]
+    # ticks on a new sample (the law ran): the rate the law runs at
+    fresh, prev_t = [], None
+    for t in win:
+        if math.isfinite(t["state_t_s"]) and t["state_t_s"] != prev_t:
+            fresh.append(t)
+        prev_t = t["state_t_s"]
+    f["rate_hz"] = (len(fresh) - 1) / span if len(fresh) > 1 else math.nan
+    f["ticks_per_s"] = (len(win) - 1) / span
+    dl = [t for t in win if t["kind"] == "deadline"]
+    f["deadline_ticks_per_s"] = len(dl) / span
+    late = [t["late_s"] * 1e3 for t in dl]
     f["jitter_p50_ms"] = B.pct(late, 50)
     f["jitter_p99_ms"] = B.pct(late, 99)
-    f["jitter_max_ms"] = max(late)
+    f["jitter_max_ms"] = max(late) if late else math.nan
+    wake = [t["late_s"] * 1e3 for t in win if t["kind"] == "sample"]
+    f["wake_p50_ms"] = B.pct(wake, 50)
+    f["wake_p99_ms"] = B.pct(wake, 99)
     f["overruns"] = int(win[-1]["overruns"] - win[0]["overruns"])
-    n10 = max(1, len(win) // 10)
-    f["drift_ms"] = B.pct(late[-n10:], 50) - B.pct(late[:n10], 50)
-    f["schedule_error_ms"] = (span - (len(win) - 1 + f["overruns"]) * period) * 1e3  # vs k*period
     f["tick_p99_ms"] = B.pct([t["tick_s"] * 1e3 for t in win], 99)
-    ages = [t["state_age_s"] * 1e3 for t in win if math.isfinite(t["state_age_s"])]
+    ages = [t["state_age_s"] * 1e3 for t in fresh if math.isfinite(t["state_age_s"])]
     f["state_age_p50_ms"] = B.pct(ages, 50)
     f["state_age_p99_ms"] = B.pct(ages, 99)
+    # daemon side: MAVSDK's callback stored the sample -> the setpoint computed from it queued
+    dside = [(t["state_age_s"] + t["tick_s"]) * 1e3 for t in fresh if math.isfinite(t["state_age_s"]) and t["sent"]]
+    f["e2e_daemon_p50_ms"] = B.pct(dside, 50)
+    f["e2e_daemon_p99_ms"] = B.pct(dside, 99)
+    # the law's dt (vehicle timestamps of consecutive samples it ran on)
+    dts = [(b["state_t_s"] - a["state_t_s"]) * 1e3 for a, b in zip(fresh, fresh[1:])]
+    f["law_dt_p50_ms"] = B.pct(dts, 50)
+    f["law_dt_p99_ms"] = B.pct(dts, 99)
+    if taps is None:
+        f["e2e_p50_ms"], f["e2e_p99_ms"] = f["e2e_daemon_p50_ms"], f["e2e_daemon_p99_ms"]
+        return f
     # end to end at the vehicle
     odom_sent: dict[int, float] = {}
     for wall, usec in taps["odom"]:
@@ -120,9 +144,8 @@ def analyse(rec: dict[str, Any], taps: dict[str, Any], w0: float, w1: float) -> 
         tick_start_wall = t["wall"] - t["tick_s"]  # the probe stamps the wall clock at the end of the tick
         up.append((tick_start_wall - t["state_age_s"] - sent_wall) * 1e3)  # vehicle -> MAVSDK callback
         down.append((kt - t["wall"]) * 1e3)  # end of the tick (set_attitude queued) -> vehicle
-    n_first = len(matched)
     f["setpoints_sent"] = sum(1 for t in win if t["sent"])
-    f["setpoints_arrived_matched"] = n_first
+    f["setpoints_arrived_matched"] = len(matched)
     f["e2e_samples"] = len(e2e)
     f["e2e_p50_ms"] = B.pct(e2e, 50)
     f["e2e_p99_ms"] = B.pct(e2e, 99)
@@ -165,10 +188,11 @@ def run_rate(rate: float, seconds: float, idle_s: float, log: Any, baseline: boo
     with start_simtap(params=SIM_PARAMS) as sim:
         recpath = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"offboardd-bench-rec-{os.getpid()}-{int(rate)}.json")
         tappath = recpath.replace("-rec-", "-taps-")
-        # the baseline: deadlines on a fixed grid, and every stream PX4 sends left on
-        cfg = B.daemon_config(rate, extra="connection:\n  unused_streams_off: false\n" if baseline else "")
+        # the baseline: the daemon before the standby rates and the sample-triggered loop (fixed-rate
+        # deadlines phase-locked to the arrivals, control-rate streams while idle)
+        cfg = B.daemon_config(rate, extra="connection:\n  standby_position_hz: 0\n" if baseline else "")
         if baseline:
-            cfg = cfg.replace("  profile:", "  phase_lock: false\n  profile:")
+            cfg = cfg.replace("  profile:", "  sample_triggered: false\n  profile:")
         with B.daemon_proc(sim, cfg, record=recpath) as d:
             d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 60.0)
             time.sleep(2.0)  # rates requested, parameter read done
@@ -202,10 +226,18 @@ def run_rate(rate: float, seconds: float, idle_s: float, log: Any, baseline: boo
             out["peak_rss_mb"] = mem["VmHWM"] / 1024.0
             st = d.ctl("status")["state"]
             out["engaged_at_end"] = float(st["state"] == "engaged")
+            out["rates_up_ms"] = float((st.get("loop") or {}).get("rates_up_ms") or math.nan)
             tr = sim.control.truth()
             out["crashed"] = float(tr["crashed"])
             out["sim_slips"] = float((sim.control.status().get("loop") or {}).get("slips", math.nan))
+            out["load"] = float(B.loadavg().split()[0])
             B.stop_daemon(d)
+        if not baseline:
+            # the floor against the same simulated vehicle (now in Hold, hovering), side by side
+            fl = floor_cpu(sim.mavlink_url, rate, "flying", seconds)
+            out["floor_pct"], out["floor_load"] = fl["cpu_pct"], fl["load"]
+            fl = floor_cpu(sim.mavlink_url, rate, "standby", idle_s)
+            out["floor_idle_pct"] = fl["cpu_pct"]
         with open(recpath) as f:
             rec = json.load(f)
         with open(tappath) as f:
@@ -215,6 +247,187 @@ def run_rate(rate: float, seconds: float, idle_s: float, log: Any, baseline: boo
     out.update(analyse(rec, taps, w0, w1))
     out["load_after"] = float(B.loadavg().split()[0])
     return out
+
+
+# ---------------------------------------------------------------- the floor and real PX4
+FLOOR_SETTLE_S = 3.0
+PX4_TAKEOFF_ALT_M = 2.5
+
+
+@contextlib.contextmanager
+def floor_proc(url: str, rate: float, phase: str) -> Iterator[subprocess.Popen]:
+    """bench/mavsdk_floor.py against ``url``, once it reports its streams set and samples flowing."""
+    env = dict(os.environ, PYTHONPATH=B.REPO, PYTHONUNBUFFERED="1")
+    p = subprocess.Popen([sys.executable, "-m", "bench.mavsdk_floor", "--connect", url, "--rate", str(rate), "--phase", phase],
+                         cwd=B.REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+                         text=True, start_new_session=True)
+    try:
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end:
+            line = p.stdout.readline()  # type: ignore[union-attr]
+            if not line:
+                raise RuntimeError("floor program exited before it was ready")
+            if line.startswith("floor_ready"):
+                break
+        threading.Thread(target=lambda: [None for _ in p.stdout], daemon=True).start()  # type: ignore[union-attr]  # keep its pipe drained
+        yield p
+    finally:
+        if p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+            try:
+                p.wait(10.0)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(5.0)
+
+
+def cpu_window(pid: int, seconds: float) -> tuple[float, float]:
+    """(CPU % of one core of the whole process over ``seconds``, 1-min load average at the end)."""
+    c0, t0 = B.cpu_seconds(pid), time.monotonic()
+    time.sleep(seconds)
+    c1, t1 = B.cpu_seconds(pid), time.monotonic()
+    return 100.0 * (c1 - c0) / (t1 - t0), float(B.loadavg().split()[0])
+
+
+def floor_cpu(url: str, rate: float, phase: str, seconds: float) -> dict[str, float]:
+    with floor_proc(url, rate, phase) as p:
+        time.sleep(FLOOR_SETTLE_S)
+        cpu, load = cpu_window(p.pid, seconds)
+    return {"cpu_pct": cpu, "load": load}
+
+
+def px4_daemon_config(rate: float, baseline: bool) -> str:
+    # baseline: the daemon as it was before the standby rates and the sample-triggered loop
+    extra = "connection:\n  standby_position_hz: 0\n" if baseline else ""
+    cfg = B.daemon_config(rate, profile="sitl_sih_quadx", extra=extra)
+    if baseline:
+        cfg = cfg.replace("  profile:", "  sample_triggered: false\n  profile:")
+    return cfg
+
+
+def px4_standby(v: Any, rate: float, seconds: float, baseline: bool) -> dict[str, float]:
+    with B.daemon_proc(v, px4_daemon_config(rate, baseline)) as d:
+        d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 90.0)
+        time.sleep(4.0)  # rates requested, LOCAL_POSITION_NED off, parameters read
+        cpu, load = cpu_window(d.proc.pid, seconds)
+        st = d.ctl("status")["state"]
+        out = {"cpu_pct": cpu, "load": load, "position_age_s": float(st.get("position_age_s") or math.nan),
+               "rss_mb": B.mem_kb(d.proc.pid)["VmRSS"] / 1024.0}
+        B.stop_daemon(d)
+    return out
+
+
+def px4_flying(px4: Any, v: Any, rate: float, seconds: float, baseline: bool, airborne: bool) -> dict[str, float]:
+    recpath = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"offboardd-bench-rec-{os.getpid()}-{int(rate)}-px4.json")
+    out: dict[str, float] = {}
+    with B.daemon_proc(v, px4_daemon_config(rate, baseline), record=recpath) as d:
+        d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 90.0)
+        time.sleep(2.0)
+        t_req = time.monotonic()
+        if not airborne:
+            px4.truth.set_reference()
+            rep = d.ctl("takeoff", alt_m=PX4_TAKEOFF_ALT_M)
+        else:
+            rep = d.ctl("engage", mode="OFFBOARD")
+        if not rep.get("ok"):
+            raise RuntimeError(f"engage refused: {rep}")
+        d.wait_ready(lambda s: s["state"] == "engaged", 90.0)
+        out["engage_poll_s"] = time.monotonic() - t_req  # status polled at 10 Hz: coarse
+        if not airborne:
+            px4.truth.wait_for(lambda t: t.pos_ned[2] < -(PX4_TAKEOFF_ALT_M - 0.4) and abs(t.vel_ned[2]) < 0.2, 60.0, "takeoff")
+        time.sleep(3.0)
+        w0 = time.time()
+        cpu, load = cpu_window(d.proc.pid, seconds)
+        w1 = time.time()
+        out.update(cpu_pct=cpu, load=load, rss_mb=B.mem_kb(d.proc.pid)["VmRSS"] / 1024.0)
+        st = d.ctl("status")["state"]
+        out["engaged_at_end"] = float(st["state"] == "engaged")
+        out["rates_up_ms"] = float((st.get("loop") or {}).get("rates_up_ms") or math.nan)
+        ev = d.log_events()
+        eng = [e for e in ev if e.get("event") == "engaged"]
+        up = [e for e in ev if e.get("event") == "stream_rates_raised"]
+        out["engage_s"] = float(eng[-1].get("after_s", math.nan)) if eng else math.nan
+        out["law_held_s"] = float(up[-1].get("after_s", math.nan)) if up else 0.0
+        B.stop_daemon(d)  # SIGTERM: the daemon hands the vehicle to Hold
+    with open(recpath) as f:
+        rec = json.load(f)
+    os.unlink(recpath)
+    out.update(analyse(rec, None, w0, w1))
+    return out
+
+
+def px4_repeat(rates: list[float], standby_s: float, flying_s: float, i: int, baseline: bool) -> dict[tuple[float, str, str], dict[str, float]]:
+    """One repeat on a fresh PX4: every rate in standby (on the ground), then flying (one takeoff,
+    then engaged from Hold), the daemon and the floor (and the baseline) side by side; the order
+    of rates and programs alternates between repeats."""
+    from types import SimpleNamespace
+
+    from daemon.px4sitl.launcher import start_px4
+
+    out: dict[tuple[float, str, str], dict[str, float]] = {}
+    order = rates if i % 2 == 0 else rates[::-1]
+    who = ["daemon", "floor"] + (["baseline"] if baseline else [])
+    if i % 2:
+        who = who[::-1]
+    with start_px4(params={"COM_OBL_RC_ACT": 5}) as px4:
+        v = SimpleNamespace(mavlink_url=px4.mavsdk_url)
+        for r in order:
+            for w in who:
+                res = floor_cpu(px4.mavsdk_url, r, "standby", standby_s) if w == "floor" else px4_standby(v, r, standby_s, w == "baseline")
+                out[(r, "standby", w)] = res
+                print(B.kv_line(f"run vehicle=px4 repeat={i} rate={int(r)} phase=standby who={w}", res), flush=True)
+        airborne = False
+        for r in order:
+            for w in who:
+                if w == "floor":
+                    res = floor_cpu(px4.mavsdk_url, r, "flying", flying_s) if airborne else None
+                    if res is None:  # the floor cannot take off: it runs after a daemon has
+                        continue
+                else:
+                    res = px4_flying(px4, v, r, flying_s, w == "baseline", airborne)
+                    airborne = True
+                out[(r, "flying", w)] = res
+                print(B.kv_line(f"run vehicle=px4 repeat={i} rate={int(r)} phase=flying who={w}", res), flush=True)
+            if ("floor" in who) and (r, "flying", "floor") not in out:
+                res = floor_cpu(px4.mavsdk_url, r, "flying", flying_s)
+                out[(r, "flying", "floor")] = res
+                print(B.kv_line(f"run vehicle=px4 repeat={i} rate={int(r)} phase=flying who=floor", res), flush=True)
+    return out
+
+
+def summarise(runs: list[dict[tuple[float, str, str], dict[str, float]]], vehicle: str) -> list[str]:
+    """One line per (rate, phase): medians over the repeats; ratio = median of the per-repeat
+    daemon/floor ratios (each pair measured minutes apart on the same vehicle)."""
+    import statistics
+
+    def med(vals: list[float]) -> float:
+        vals = [x for x in vals if isinstance(x, (int, float)) and math.isfinite(x)]
+        return statistics.median(vals) if vals else math.nan
+
+    keys = sorted({(r, ph) for run in runs for (r, ph, _) in run}, key=lambda k: (k[1] != "standby", k[0]))
+    lines = []
+    for r, ph in keys:
+        d = [run[(r, ph, "daemon")] for run in runs if (r, ph, "daemon") in run]
+        fl = [run[(r, ph, "floor")] for run in runs if (r, ph, "floor") in run]
+        bl = [run[(r, ph, "baseline")] for run in runs if (r, ph, "baseline") in run]
+        ratios = [run[(r, ph, "daemon")]["cpu_pct"] / run[(r, ph, "floor")]["cpu_pct"] for run in runs
+                  if (r, ph, "daemon") in run and (r, ph, "floor") in run and run[(r, ph, "floor")]["cpu_pct"] > 0]
+        fig = {"cpu_pct": med([x["cpu_pct"] for x in d]), "floor_pct": med([x["cpu_pct"] for x in fl]), "ratio": med(ratios)}
+        if ph == "flying":
+            for k in ("e2e_p50_ms", "e2e_p99_ms", "state_age_p99_ms", "wake_p99_ms", "jitter_p99_ms", "rate_hz", "ticks_per_s",
+                      "deadline_ticks_per_s", "overruns", "law_dt_p50_ms", "law_dt_p99_ms", "rates_up_ms", "law_held_s", "engage_s"):
+                fig[k] = med([x.get(k, math.nan) for x in d])
+        if bl:
+            fig["baseline_pct"] = med([x["cpu_pct"] for x in bl])
+            if ph == "flying":
+                fig["baseline_e2e_p99_ms"] = med([x.get("e2e_p99_ms", math.nan) for x in bl])
+                fig["baseline_state_age_p99_ms"] = med([x.get("state_age_p99_ms", math.nan) for x in bl])
+        fig["cpu_runs"] = "/".join(B.fmt(x["cpu_pct"], 2) for x in d)
+        fig["floor_runs"] = "/".join(B.fmt(x["cpu_pct"], 2) for x in fl)
+        fig["load"] = med([x["load"] for x in d + fl])
+        lines.append(B.kv_line(f"runtime vehicle={vehicle} rate={int(r)} phase={ph}", fig))
+    return lines
 
 
 def soak(minutes: float, rate: float = 100.0) -> dict[str, float]:
@@ -373,7 +586,10 @@ def parse_output(text: str) -> tuple[dict[float, dict[str, float]], dict[str, fl
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rates", default="50,100,250", help="control rates, Hz (comma separated)")
+    ap.add_argument("--vehicle", choices=("sim", "px4"), default="sim",
+                    help="sim: the built-in simulated vehicle (vehicle-side timing taps); px4: real PX4 SITL "
+                         "(daemon.px4sitl.launcher), standby and flying phases beside the floor program")
+    ap.add_argument("--rates", default=None, help="control rates, Hz (comma separated; sim: 50,100,250, px4: 50,100)")
     ap.add_argument("--seconds", type=float, default=60.0, help="measured window per rate, s")
     ap.add_argument("--idle-seconds", type=float, default=20.0, help="idle-connected window per rate, s")
     ap.add_argument("--soak-minutes", type=float, default=0.0, help="RSS soak at 100 Hz, minutes (0 = none)")
@@ -387,14 +603,21 @@ def main() -> int:
         per, soaked, cmd, args.started = parse_output(open(args.from_output).read())
         B.write_section("runtime", docs_section(args, per, soaked, cmd or "(from saved output)"))
         return 0
-    rates = [float(r) for r in args.rates.split(",") if r.strip()]
+    rates = [float(r) for r in (args.rates or ("50,100" if args.vehicle == "px4" else "50,100,250")).split(",") if r.strip()]
     for r in rates:
         if not 10.0 <= r <= 250.0:
             ap.error(f"--rates: {r} outside the daemon's 10..250 Hz")
     per_rate: dict[float, dict[str, float]] = {}
-    print("command /work/venv/bin/python bench/runtime.py " + " ".join(sys.argv[1:]), flush=True)
+    print("command .venv/bin/python bench/runtime.py " + " ".join(sys.argv[1:]), flush=True)
     args.started = f"{B.now_utc()}, load average {B.loadavg()}"
     print("started " + args.started, flush=True)
+    if args.vehicle == "px4":
+        px4_runs = [px4_repeat(rates, args.idle_seconds, args.seconds, i, args.baseline) for i in range(args.repeats)]
+        for line in summarise(px4_runs, "px4"):
+            print(line, flush=True)
+        print(f"finished {B.now_utc()}, load average {B.loadavg()}", flush=True)
+        return 0
+    sim_runs: list[dict[tuple[float, str, str], dict[str, float]]] = []
     for r in rates:
         # repeats interleave the two configurations, so a noisy minute on the shared host hits
         # both; each figure is then the median over the repeats
@@ -403,17 +626,24 @@ def main() -> int:
             for base in ((False, True) if args.baseline else (False,)):
                 res = run_rate(r, args.seconds, args.idle_seconds, None, baseline=base)
                 runs[base].append(res)
+                if not base:
+                    sim_runs.append({(r, "standby", "daemon"): {"cpu_pct": res["idle_cpu_pct"], "load": res["load_before"]},
+                                     (r, "standby", "floor"): {"cpu_pct": res["floor_idle_pct"], "load": res["floor_load"]},
+                                     (r, "flying", "daemon"): {**res, "load": res["load"]},
+                                     (r, "flying", "floor"): {"cpu_pct": res["floor_pct"], "load": res["floor_load"]}})
                 print(B.kv_line(f"run_{'baseline_' if base else ''}{int(r)}hz_{i}", res), flush=True)
         for base, lst in runs.items():
             if lst:
                 med = median_figures(lst)
                 per_rate[-r if base else r] = med
                 print(B.kv_line(f"runtime_{'baseline_' if base else ''}{int(r)}hz", med), flush=True)
+    for line in summarise(sim_runs, "sim"):
+        print(line, flush=True)
     soaked = soak(args.soak_minutes) if args.soak_minutes > 0 else None
     if soaked:
         print(B.kv_line("runtime_soak", soaked), flush=True)
     if args.write_docs:
-        cmd = "/work/venv/bin/python bench/runtime.py " + " ".join(sys.argv[1:])
+        cmd = ".venv/bin/python bench/runtime.py " + " ".join(sys.argv[1:])
         B.write_section("runtime", docs_section(args, per_rate, soaked, cmd.strip()))
     final: dict[str, Any] = {}
     for r, res in per_rate.items():

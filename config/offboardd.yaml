@@ -34,7 +34,7 @@ control:
   rate_hz: 50.0                  # control loop rate, 10..250 Hz (position and attitude are requested at it)
   sample_triggered: true         # run the law as soon as a new position sample arrives (PX4's own
                                  # position controller runs on each new estimate); a tick still comes
-                                 # 1.5 periods after the last sample if the next one is missing
+                                 # a period + 9 ms after the last sample if the next one is missing
   phase_lock: true               # with sample_triggered false only: move the fixed-rate deadlines to
                                  # just after the samples arrive (off: a fixed grid from start-up)
   # Gain profile flown: a built-in (px4_default, sim, sim_x500, sitl_sih_quadx, sitl_x500) or one defined

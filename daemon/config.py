@@ -96,8 +96,8 @@ class ControlConfig:
     phase_lock: bool = _f(True, "move the loop's deadlines to just after the position samples' arrivals "
                           "(only with sample_triggered false)")
     sample_triggered: bool = _f(True, "run the law as soon as a new position sample arrives, like PX4's mc_pos_control "
-                                "on each new estimate; a tick still comes 1.5 periods after the last sample when the next "
-                                "one is missing, then every period")
+                                "on each new estimate; a tick still comes a period + 9 ms after the last sample when the "
+                                "next one is missing, then every period")
     profile: str = _f("sim", "gain profile flown (a built-in or one under profiles:)")
     hover_warn_diff: float = _f(0.1, "warn when the profile's MPC_THR_HOVER differs from the vehicle's by more", 0.0, 1.0)
 

@@ -54,7 +54,11 @@ LOCK_MARGIN_S = 0.0005  # after the latest arrival (the 0.5 % latest are already
 LOCK_SLEW_S = 0.0001  # per tick: the period changes by at most 1 % while the phase moves
 LOCK_MIN_GAP = 0.4  # arrivals must leave this fraction of the period empty to lock at all
 LOCK_DEADBAND_S = 0.0002
-SAMPLE_GRACE = 1.5  # sample-triggered: periods after the last sample's arrival before a deadline tick
+# Sample-triggered: the deadline after a sample is one period plus this after its arrival. PX4 sends
+# ODOMETRY with the first EKF2 estimate at or after each due time (an 8 ms grid), so a sample may
+# come up to 8 ms after its period (16 ms apart at 100 Hz): 9 ms more, and no deadline tick falls
+# between samples that are merely on EKF2's grid.
+SAMPLE_LATE_S = 0.009
 
 
 def phase_shift(arrivals: "list[float]", t0: float, period_s: float, margin_s: float = LOCK_MARGIN_S,
@@ -100,8 +104,8 @@ class LoopClock:
         self.t0 = t0
         self.k = 0
         # Sample-triggered (PX4's mc_pos_control runs on each new estimate): a tick runs as soon as a
-        # new position sample has arrived (``sampled``); the deadline is then SAMPLE_GRACE periods
-        # after that arrival, and from there every period (``woke``) while samples stay missing. The
+        # new position sample has arrived (``sampled``); the deadline is then one period plus
+        # SAMPLE_LATE_S after that arrival, and from there every period (``woke``) while samples stay missing. The
         # vehicle's clock does not run at ours (PX4 SITL: 0.99 of the host's) and EKF2 puts its
         # samples on an 8 ms grid (16/24 ms apart at 50 Hz), so a grid on our clock slides through
         # them and a sample waits up to a whole period; a sample-triggered tick waits for nothing.
@@ -145,12 +149,12 @@ class LoopClock:
         self.arrivals.append(t)
 
     def sampled(self, now: float, arrival: float) -> None:
-        """A tick at ``now`` for a new sample that arrived at ``arrival``: the next deadline is
-        SAMPLE_GRACE periods after the arrival (a missing sample is noticed then)."""
+        """A tick at ``now`` for a new sample that arrived at ``arrival``: the next deadline is a
+        period and SAMPLE_LATE_S after the arrival (a missing sample is noticed then)."""
         self.wake_s.append(now - arrival)
         self.ticks += 1
         self.sample_ticks += 1
-        self.t0, self.k = arrival + SAMPLE_GRACE * self.period_s, 0
+        self.t0, self.k = arrival + self.period_s + SAMPLE_LATE_S, 0
 
     def due(self, now: float) -> bool:
         return now >= self.deadline

@@ -77,6 +77,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rc", action="store_true", help="the virtual transmitter is on from boot")
     p.add_argument("--watch-pid", type=int, default=None, metavar="PID",
                    help="exit when process PID is gone (test harnesses: no orphaned vehicles)")
+    p.add_argument("--clock-rate", type=float, default=0.99, metavar="R",
+                   help="sim seconds per wall second (PX4 SITL's clock ran at 0.988-0.992 of the host's, and a "
+                        "real autopilot's crystal drifts against the companion's: 1.0 hides what that does to a "
+                        "loop clocked on the host)")
     p.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     p.add_argument("--log-format", default="auto", choices=("auto", "json", "console"))
 
@@ -163,6 +167,8 @@ def main(args: argparse.Namespace) -> int:
         level = "warning" if event in ("failsafe", "crash", "arm_rejected", "mode_rejected") else "info"
         getattr(logger, level)(event, **kw)
 
+    if not 0.5 <= args.clock_rate <= 2.0:
+        return _fail(f"--clock-rate: {args.clock_rate} outside 0.5..2.0")
     try:
         ap, info = build(args, log)
     except ValueError as exc:
@@ -203,7 +209,7 @@ def main(args: argparse.Namespace) -> int:
         return stop["flag"]
 
     try:
-        run_realtime(ap, sel, ready, should_stop, stats)
+        run_realtime(ap, sel, ready, should_stop, stats, speed=args.clock_rate)
     finally:
         server.close()
         for lk in ap.links.values():

@@ -204,6 +204,16 @@ class _Stream:
     default_interval_s: float | None
     interval_s: float | None
     next_due_s: float = 0.0
+    last_est_t_s: float = -math.inf  # estimate streams: the estimate time last sent
+
+
+# Streams PX4 sends from the estimator's output: its mavlink stream is due every interval but sends
+# only when a new estimate has been published since the last message (EKF2: every 8 ms), keeping
+# the average rate. So at 50 Hz ODOMETRY leaves 16 and 24 ms apart, at 100 Hz 8 and 16 ms (measured
+# on PX4 SITL, ../shared/notes/px4-behaviour.md). A frozen estimate still goes out after this long
+# past due (the link faults replay the last message; PX4's estimator never stops publishing).
+ESTIMATE_STREAMS = frozenset({"ODOMETRY", "LOCAL_POSITION_NED"})
+ESTIMATE_WAIT_MAX_S = 0.010
 
 
 @dataclass
@@ -316,12 +326,18 @@ class MavlinkLink:
         return [m for m in msgs if m.get_type() != "BAD_DATA"]
 
     # -- streams -------------------------------------------------------------------------
-    def due(self, t_s: float) -> list[str]:
+    def due(self, t_s: float, est_t_s: float | None = None) -> list[str]:
+        """Streams to send now; with ``est_t_s`` (the time of the newest estimate) the estimate
+        streams wait, once due, for an estimate newer than the one they last carried."""
         out = []
         for name, st in self.streams.items():
             if st.interval_s is None:
                 continue
             if t_s + 1e-9 >= st.next_due_s:
+                if est_t_s is not None and name in ESTIMATE_STREAMS:
+                    if est_t_s <= st.last_est_t_s and t_s < st.next_due_s + ESTIMATE_WAIT_MAX_S:
+                        continue  # no new estimate yet: PX4 sends nothing until there is one
+                    st.last_est_t_s = est_t_s
                 out.append(name)
                 st.next_due_s += st.interval_s
                 if st.next_due_s < t_s:  # fell behind (e.g. rate raised): restart the phase
@@ -546,7 +562,7 @@ def send_due(v: Vehicle, link: MavlinkLink) -> None:
     t = v.t_s
     if t < v.commander.boot.heartbeat_s:
         return  # PX4 is not up yet: nothing on the wire
-    for name in link.due(t):
+    for name in link.due(t, v.est().t_s):
         if name == "HEARTBEAT" and not link.faults.heartbeats:
             continue
         m = build(v, link, name)

@@ -136,13 +136,17 @@ def unit_quaternion(q: Any) -> np.ndarray | None:
     """q (w, x, y, z) normalised, or None unless it is finite with a norm near 1 (a rotation)."""
     if q is None:
         return None
-    a = np.asarray(q, dtype=float)
-    if a.shape != (4,) or not np.all(np.isfinite(a)):
+    # plain floats: once per tick, and numpy's per-call cost dominates on a 4-vector
+    try:
+        c = [float(x) for x in (q.tolist() if isinstance(q, np.ndarray) else q)]
+    except (TypeError, ValueError):
         return None
-    n = float(np.linalg.norm(a))
+    if len(c) != 4 or not all(math.isfinite(x) for x in c):
+        return None
+    n = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
     if abs(n - 1.0) > 0.05:
         return None
-    return a / n
+    return np.array([c[0] / n, c[1] / n, c[2] / n, c[3] / n])
 
 
 def yaw_of(q: np.ndarray) -> float:

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from daemon.service.control_task import DT_MAX_S, DT_MIN_S, LOCK_MARGIN_S, LoopClock, Watchdog, control_dt, p99, phase_shift
+from daemon.service.control_task import DT_MAX_S, DT_MIN_S, LOCK_MARGIN_S, SAMPLE_LATE_S, LoopClock, Watchdog, control_dt, p99, phase_shift
 from daemon.service.timer import DeadlineTimer
 
 
@@ -180,3 +180,106 @@ def test_status_figures_percentiles():
     f = c.figures()
     assert f["jitter_p50_ms"] == pytest.approx(0.5) and f["jitter_p99_ms"] == pytest.approx(0.99)
     assert f["jitter_max_ms"] == pytest.approx(1.0) and math.isnan(f["state_age_p50_ms"])
+
+
+# ---- sample-triggered ticks, driven with a fake clock -----------------------------------------
+def px4_odometry_arrivals(rate_hz: float, seconds: float, clock_rate: float = 0.99, est_period_s: float = 0.008,
+                          link_s: float = 0.0004) -> list[tuple[float, float]]:
+    """(host arrival, vehicle time) of ODOMETRY as PX4 SITL sends it: due every 1/rate of the
+    vehicle's clock, sent with the first EKF2 estimate at or after that (8 ms grid), the vehicle's
+    clock running at ``clock_rate`` of the host's (measured 0.988-0.992)."""
+    out, due, t_v = [], 0.0, 0.0
+    interval = 1.0 / rate_hz
+    while t_v < seconds * clock_rate:
+        t_v = math.ceil(due / est_period_s - 1e-9) * est_period_s
+        out.append((t_v / clock_rate + link_s, t_v))
+        due += interval
+    return out
+
+
+def run_sample_triggered(clock: LoopClock, arrivals: list[tuple[float, float]], t_end: float) -> list[tuple[str, float, float]]:
+    """Drive ``clock`` the way App._control_loop does, on a fake clock where every wake-up is
+    exact: sleep until the deadline or the next arrival, whichever is first. Returns the ticks
+    (kind, time, age of the newest sample at that time)."""
+    ticks, i, count, newest = [], 0, 0, -math.inf
+    now = clock.t0
+    clock.restart(now, 0)  # as the loop does when commanding begins
+    for _ in range(int(10 * (t_end - now) * clock.period_s ** -1) + 100):  # bounded: a clock that never takes a sample must fail, not hang
+        if now >= t_end:
+            break
+        wake = clock.deadline if clock.seen_count == count else now
+        if i < len(arrivals) and arrivals[i][0] <= wake:
+            wake = max(now, arrivals[i][0])
+        if wake >= t_end:
+            break
+        now = wake
+        while i < len(arrivals) and arrivals[i][0] <= now:
+            newest = arrivals[i][0]
+            count += 1
+            i += 1
+        kind = clock.poll(now, count, newest)
+        if kind is not None:
+            ticks.append((kind, now, now - newest))
+    else:
+        raise AssertionError(f"the loop did not reach {t_end} s (stuck at {now} s)")
+    return ticks
+
+
+@pytest.mark.parametrize("rate", [50.0, 100.0])
+def test_sample_triggered_ticks_on_each_px4_sample_with_no_wait(rate):
+    arr = px4_odometry_arrivals(rate, 6.0)
+    clock = LoopClock(rate, t0=0.0, sample_triggered=True)
+    ticks = run_sample_triggered(clock, arr, arr[-1][0] + 0.001)
+    sample = [t for t in ticks if t[0] == "sample"]
+    assert len(sample) == len(arr)  # the law runs once per sample
+    assert max(age for _, _, age in sample) == 0.0  # and at once, wherever the vehicle's clock is
+    # PX4's 16/24 ms (50 Hz) and 8/16 ms (100 Hz) intervals stay inside the deadline: no deadline
+    # tick while samples flow, and no overrun
+    assert clock.deadline_ticks == 0 and clock.overruns == 0
+    assert clock.figures()["sample_ticks"] == len(arr) and clock.figures()["wake_p99_ms"] == 0.0
+
+
+def test_fixed_grid_on_the_host_clock_slides_through_px4_samples():
+    """What the sample trigger fixes (the same arrivals, the loop clocked on the host): the age of
+    the newest sample at a tick sweeps the whole period as the 0.99 clock slides by."""
+    arr = px4_odometry_arrivals(50.0, 6.0)
+    ages, i, newest = [], 0, -math.inf
+    clock = LoopClock(50.0, t0=0.0)
+    for _ in range(300):
+        now = clock.deadline
+        while i < len(arr) and arr[i][0] <= now:
+            newest = arr[i][0]
+            i += 1
+        clock.woke(now)
+        ages.append(now - newest)
+    ages = ages[5:]
+    assert max(ages) > 0.015 and sorted(ages)[len(ages) // 2] > 0.005
+
+
+def test_missing_samples_detected_by_the_fixed_rate_deadline():
+    rate = 50.0
+    arr = [a for a in px4_odometry_arrivals(rate, 4.0) if not 1.0 <= a[0] < 2.0]  # a second without samples
+    clock = LoopClock(rate, t0=0.0, sample_triggered=True)
+    ticks = run_sample_triggered(clock, arr, 4.0)
+    last_before = max(a for a, _ in arr if a < 1.0)
+    dl = [t for _, t, _ in ((k, t, a) for k, t, a in ticks if k == "deadline")]
+    # the first deadline tick a period + 9 ms after the last sample, then one every period (not later:
+    # the failsafes see the growing sample age at the control rate)
+    assert dl[0] == pytest.approx(last_before + 1.0 / rate + SAMPLE_LATE_S)
+    gaps = [b - a for a, b in zip(dl, dl[1:])]
+    assert max(gaps) == pytest.approx(1.0 / rate) and min(gaps) == pytest.approx(1.0 / rate)
+    first_after = min(a for a, _ in arr if a >= 2.0)
+    assert dl[-1] < first_after and 48 <= len(dl) <= 51
+    # samples back: ticks on them again, no overrun counted for the gap
+    assert any(k == "sample" and t == first_after for k, t, _ in ticks) and clock.overruns == 0
+
+
+def test_sample_wake_for_a_taken_sample_is_no_tick():
+    clock = LoopClock(50.0, t0=0.0, sample_triggered=True)
+    assert clock.poll(0.001, 1, 0.0005) == "sample"
+    assert clock.poll(0.002, 1, 0.0005) is None  # a late wake-up meant for the sample already taken
+    assert clock.deadline == pytest.approx(0.0005 + 0.02 + SAMPLE_LATE_S)
+    assert clock.poll(0.0296, 1, 0.0005) == "deadline"
+    assert clock.deadline == pytest.approx(0.0495)
+    clock.restart(5.0, sample_count=7)  # back from idle: nothing missed, old samples taken
+    assert clock.deadline == pytest.approx(5.02) and clock.poll(5.001, 7, 4.9) is None and clock.overruns == 0

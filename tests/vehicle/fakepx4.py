@@ -77,8 +77,8 @@ class FakePx4:
 
     def _send_loop(self) -> None:
         next_hb = 0.0
-        period = 1.0 / self.odom_hz
         while not self._stop.is_set():
+            period = 1.0 / self.odom_hz  # read each time: a test may change the rate
             now = time.monotonic()
             if not self.silent:
                 if now >= next_hb:
