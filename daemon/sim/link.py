@@ -181,11 +181,17 @@ class LinkFaults:
     drop: bool = False  # nothing in, nothing out
     delay_s: float = 0.0  # added one-way latency, both directions
     loss_pct: float = 0.0  # random datagram loss, each direction
+    # deterministic loss (the fault matrix: an outcome that does not depend on the dice): of every
+    # ``loss_of`` consecutive datagrams of one message id, each direction, the first ``loss_drop``
+    # are lost; so a stream at f Hz has gaps of exactly (loss_drop + 1) / f s
+    loss_drop: int = 0
+    loss_of: int = 0
     heartbeats: bool = True  # False: HEARTBEAT not sent (MAVSDK declares loss after 3 s)
     position_stream: str = "normal"  # "normal" | "stopped" | "frozen"
 
     def as_dict(self) -> dict[str, Any]:
         return {"drop": self.drop, "delay_s": self.delay_s, "loss_pct": self.loss_pct,
+                "loss_pattern": [self.loss_drop, self.loss_of] if self.loss_of else None,
                 "heartbeats": self.heartbeats, "position_stream": self.position_stream}
 
 
@@ -204,6 +210,16 @@ class _Stream:
     default_interval_s: float | None
     interval_s: float | None
     next_due_s: float = 0.0
+    last_est_t_s: float = -math.inf  # estimate streams: the estimate time last sent
+
+
+# Streams PX4 sends from the estimator's output: its mavlink stream is due every interval but sends
+# only when a new estimate has been published since the last message (EKF2: every 8 ms), keeping
+# the average rate. So at 50 Hz ODOMETRY leaves 16 and 24 ms apart, at 100 Hz 8 and 16 ms (measured
+# on PX4 SITL, ../shared/notes/px4-behaviour.md). A frozen estimate still goes out after this long
+# past due (the link faults replay the last message; PX4's estimator never stops publishing).
+ESTIMATE_STREAMS = frozenset({"ODOMETRY", "LOCAL_POSITION_NED"})
+ESTIMATE_WAIT_MAX_S = 0.010
 
 
 @dataclass
@@ -239,6 +255,7 @@ class MavlinkLink:
         self._delayed_out: list[tuple[float, int, bytes]] = []
         self._delayed_in: list[tuple[float, int, bytes, tuple[str, int]]] = []
         self._seq = 0
+        self._pattern_count: dict[tuple[str, int], int] = {}  # (direction, msgid) -> datagrams seen
         self.param_queue: list[int] = []  # indices still to send for PARAM_REQUEST_LIST
         self.frozen: dict[str, Any] = {}  # last position messages, for the "frozen" fault
         self.peer_seen_t: float | None = None
@@ -250,9 +267,20 @@ class MavlinkLink:
         return self.sock.fileno()
 
     # -- transport -----------------------------------------------------------------------
+    def _pattern_lost(self, buf: bytes, direction: str) -> bool:
+        """The deterministic loss pattern, counted per message id (MAVLink v2 or v1 framing)."""
+        f = self.faults
+        if f.loss_of <= 0 or f.loss_drop <= 0 or len(buf) < 10:
+            return False
+        msgid = int.from_bytes(buf[7:10], "little") if buf[0] == 0xFD else buf[5]
+        key = (direction, msgid)
+        k = self._pattern_count.get(key, 0)
+        self._pattern_count[key] = k + 1
+        return k % f.loss_of < f.loss_drop
+
     def _emit(self, buf: bytes) -> None:
         f = self.faults
-        if f.drop or (f.loss_pct > 0 and self.rng.random() * 100.0 < f.loss_pct):
+        if f.drop or (f.loss_pct > 0 and self.rng.random() * 100.0 < f.loss_pct) or self._pattern_lost(buf, "out"):
             self.stats.dropped_out += 1
             return
         if f.delay_s > 0:
@@ -290,7 +318,7 @@ class MavlinkLink:
             except OSError:
                 break
             f = self.faults
-            if f.drop or (f.loss_pct > 0 and self.rng.random() * 100.0 < f.loss_pct):
+            if f.drop or (f.loss_pct > 0 and self.rng.random() * 100.0 < f.loss_pct) or self._pattern_lost(data, "in"):
                 self.stats.dropped_in += 1
                 continue
             if f.delay_s > 0:
@@ -316,12 +344,18 @@ class MavlinkLink:
         return [m for m in msgs if m.get_type() != "BAD_DATA"]
 
     # -- streams -------------------------------------------------------------------------
-    def due(self, t_s: float) -> list[str]:
+    def due(self, t_s: float, est_t_s: float | None = None) -> list[str]:
+        """Streams to send now; with ``est_t_s`` (the time of the newest estimate) the estimate
+        streams wait, once due, for an estimate newer than the one they last carried."""
         out = []
         for name, st in self.streams.items():
             if st.interval_s is None:
                 continue
             if t_s + 1e-9 >= st.next_due_s:
+                if est_t_s is not None and name in ESTIMATE_STREAMS:
+                    if est_t_s <= st.last_est_t_s and t_s < st.next_due_s + ESTIMATE_WAIT_MAX_S:
+                        continue  # no new estimate yet: PX4 sends nothing until there is one
+                    st.last_est_t_s = est_t_s
                 out.append(name)
                 st.next_due_s += st.interval_s
                 if st.next_due_s < t_s:  # fell behind (e.g. rate raised): restart the phase
@@ -546,7 +580,7 @@ def send_due(v: Vehicle, link: MavlinkLink) -> None:
     t = v.t_s
     if t < v.commander.boot.heartbeat_s:
         return  # PX4 is not up yet: nothing on the wire
-    for name in link.due(t):
+    for name in link.due(t, v.est().t_s):
         if name == "HEARTBEAT" and not link.faults.heartbeats:
             continue
         m = build(v, link, name)
@@ -669,6 +703,21 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
             link.send(link.mav.timesync_encode(int(t * 1e9), msg.ts1))
     elif name == "MANUAL_CONTROL":
         v.manual_control(msg)
+    elif name == "STATUSTEXT" and msg.get_srcComponent() != 1:
+        forward(v, link, msg)
+
+
+def forward(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
+    """PX4's MAVLink forwarding (``mavlink start -f``, on every SITL link): a message from
+    another component, here a companion's STATUSTEXT, goes out unchanged (its own system and
+    component ids) on the other links, but only on those that have heard a peer (PX4's
+    component_was_seen for broadcast messages: a ground station that never sent anything gets
+    nothing forwarded; measured on PX4 SITL 2026-12-17)."""
+    buf = bytes(msg.get_msgbuf())
+    for lk in v.all_links():
+        if lk is not link and lk.peer_seen_t is not None:
+            lk._emit(buf)
+            lk.stats.sent[msg.get_type()] = lk.stats.sent.get(msg.get_type(), 0) + 1
 
 
 def _int(x: float, default: int = 0) -> int:
