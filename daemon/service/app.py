@@ -167,6 +167,9 @@ class App:
         self._stop = asyncio.Event()
         self._server: Any = None
         self._ready_sent = False
+        self._reload_task: asyncio.Task | None = None
+        self._reloads_asked = 0
+        self.reloads_done = 0  # SIGHUPs handled (applied or rejected)
         self._last_wd_notify = 0.0
         self._last_status_text = ""
         self._last_tick_mono = time.monotonic()
@@ -634,19 +637,37 @@ class App:
 
     # ------------------------------------------------------------------ reload
     def reload(self) -> None:
-        """SIGHUP: re-read the config, validated first; applied between ticks without a bump."""
+        """SIGHUP: re-read the config, validated first; applied between ticks without a bump.
+
+        The file is read and parsed in a worker thread: the YAML parse takes 0.1-0.3 s on a busy
+        computer, and on the event loop that stalled the control loop past failsafe.loop_stall_s
+        (a real systemd showed `systemctl reload` in flight ending in a loop_stalled Hold). A
+        SIGHUP during a reload reads the file once more afterwards."""
         sdnotify.reloading(env=self.env)
-        path = self.config_path
-        try:
-            new = load_config(path).with_overrides(**self.overrides)
-            # the file's profile if the file changed it, else the one flown now (a `profile`
-            # command may have switched it) if it still exists
-            profile = new.control.profile if (new.control.profile != self.cfg.control.profile or self.profile not in new.profiles) else self.profile
-            params = new.params(profile)
-        except (ConfigError, KeyError) as e:
-            log.error("reload_rejected", file=path, error=str(e), kept=self.cfg.source)
-            sdnotify.ready(self.sv.state.value, env=self.env)
-            return
+        self._reloads_asked += 1
+        if self._reload_task is None or self._reload_task.done():
+            self._reload_task = self._spawn(self._reload(), "reload")
+
+    async def _reload(self) -> None:
+        loop = asyncio.get_running_loop()
+        while self.reloads_done < self._reloads_asked:
+            asked = self._reloads_asked
+            path = self.config_path
+            try:
+                loaded = await loop.run_in_executor(None, load_config, path)
+                self._apply_config(loaded, path)
+            except (ConfigError, KeyError) as e:
+                log.error("reload_rejected", file=path, error=str(e), kept=self.cfg.source)
+            self.reloads_done = asked
+        sdnotify.ready(self.sv.state.value, env=self.env)
+
+    def _apply_config(self, loaded: Config, path: str | None) -> None:
+        """On the loop, between ticks. Raises ConfigError/KeyError before changing anything."""
+        new = loaded.with_overrides(**self.overrides)
+        # the file's profile if the file changed it, else the one flown now (a `profile`
+        # command may have switched it) if it still exists
+        profile = new.control.profile if (new.control.profile != self.cfg.control.profile or self.profile not in new.profiles) else self.profile
+        params = new.params(profile)
         changed = [s for s in ("connection", "socket") if getattr(new, s) != getattr(self.cfg, s)]
         if changed:
             log.warning("reload_needs_restart", sections=changed)
@@ -663,7 +684,6 @@ class App:
         self.watchdog.stall_s = new.failsafe.loop_stall_s
         self.rc_map = rc_map_from_config(new, self.vehicle.params)
         log.info("reloaded", file=path, profile=self.profile)
-        sdnotify.ready(self.sv.state.value, env=self.env)
 
     # ------------------------------------------------------------------ commands
     def status(self) -> dict[str, Any]:

@@ -177,6 +177,11 @@ def test_sighup_reload_of_fuzzed_files_never_applies_a_bad_one(tmp_path):
                     if calls[0] > n:
                         break
                 assert calls[0] == n + 1, "SIGHUP not handled"
+                for _ in range(1000):  # the file is parsed in a worker thread, then applied on the loop
+                    if app.reloads_done >= calls[0]:
+                        break
+                    await asyncio.sleep(0.01)
+                assert app.reloads_done == calls[0], "reload not finished"
                 try:
                     new = load_config(path)
                 except ConfigError:

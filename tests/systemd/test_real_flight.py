@@ -140,7 +140,7 @@ def test_reload_applies_a_valid_config_and_a_broken_one_is_rejected_while_flying
     r = box.c.run(["systemctl", "reload", svc.unit], check=False, timeout=WALL_S)
     assert r.returncode == 0, r.stderr
     st = wait_status(svc, sim, lambda s: s["profile"] == "gentle", 5.0, "the reloaded profile")
-    assert st["state"] == "engaged", st
+    assert st["state"] == "engaged", (st["last_failsafe"], st)
     assert [e["profile"] for e in svc.events(cursor) if e["event"] == "reloaded"] == ["gentle"]
     p = svc.show("MainPID", "ActiveState", "SubState")
     assert (p["MainPID"], p["ActiveState"], p["SubState"]) == (str(pid), "active", "running"), p
