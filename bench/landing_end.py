@@ -90,7 +90,12 @@ def run_ctl(sock: str, *argv: str) -> tuple[int, str]:
 def fly(sock: str, truth: Truth, who: str) -> dict[str, Any]:
     t, ground_d, _, armed = truth.now()
     assert not armed, "armed before the flight"
-    code, out = run_ctl(sock, "takeoff", "3")
+    for attempt in range(3):  # a loaded host can miss the engage's heartbeat window: say so, retry
+        code, out = run_ctl(sock, "takeoff", "3")
+        if code == 0:
+            break
+        print(json.dumps({"who": who, "takeoff_failed": out}), flush=True)
+        time.sleep(5.0)
     assert code == 0, out
     # settle at the target: wait (on the vehicle's clock) for a still hover
     t0 = truth.now()[0]
@@ -138,6 +143,9 @@ def start_vehicle(kind: str) -> tuple[Any, str, Truth, str]:
 
 
 def main() -> int:
+    import signal
+
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # stop the vehicle and the daemon on the way out
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vehicle", choices=("sim", "px4"), default="sim")
     ap.add_argument("--runs", type=int, default=3)

@@ -72,6 +72,11 @@ def unexplained_jump_m(prev: tm.Odometry, od: tm.Odometry) -> float:
     return math.sqrt(sum(m * m for m in miss)) if all(math.isfinite(m) for m in miss) else 0.0
 
 
+def arm_refusal_reason(result: str, px4_words: list[str]) -> str:
+    """A refused arm in PX4's words when it gave some, with MAVSDK's result name after them."""
+    return f"{'; '.join(px4_words)} ({result})" if px4_words else result
+
+
 def limits_from_config(cfg: Config) -> S.Limits:
     f = cfg.failsafe
     g = f.geofence
@@ -583,7 +588,7 @@ class App:
             if e.result == "COMMAND_DENIED" and not self.vehicle.px4_texts_since(t0 - 0.5):
                 await asyncio.sleep(ARM_TEXT_WAIT_S)
             words = list(dict.fromkeys(self.vehicle.px4_texts_since(t0 - 0.5) + list(self.vehicle.arm_problems())))
-            reason = f"{'; '.join(words)} ({e.result})" if words else e.result
+            reason = arm_refusal_reason(e.result, words)
             log.warning("arm_failed", result=e.result, px4_says=words)
             ev = S.ArmResult(False, reason)
         self._apply(S.step(self.sv, ev, time.monotonic()), time.monotonic())

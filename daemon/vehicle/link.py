@@ -379,6 +379,7 @@ class Vehicle:
         self.arm_report: tm.Latest[tuple[bool, tuple[tuple[str, str], ...]]] = tm.Latest()  # (can arm, ((level, message), ...))
         self.texts_sent = 0
         self.text_errors = 0
+        self._text_parts: dict[int, str] = {}  # a chunked STATUSTEXT being put together, by id
 
     def _attach_px4_words(self, system: Any) -> None:
         """PX4 >= 1.14 reports arming checks as events (its health and arming check report),
@@ -405,8 +406,16 @@ class Vehicle:
         f = json.loads(msg.fields_json)
         sev = int(f.get("severity", 6) or 0)
         names = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
-        text = str(f.get("text", "")).rstrip("\t\x00 ")
-        self.px4_texts.append((time.monotonic(), names[sev] if 0 <= sev < 8 else "INFO", text))
+        chunk = str(f.get("text", "")).rstrip("\x00")
+        # MAVLink 2 splits a longer text into 50-character chunks sharing a non-zero id
+        tid = int(f.get("id", 0) or 0)
+        if tid:
+            head = self._text_parts.pop(tid, "") if int(f.get("chunk_seq", 0) or 0) > 0 else ""
+            if len(chunk) >= STATUSTEXT_MAX:
+                self._text_parts = {tid: head + chunk}  # more to come (one text in flight at a time)
+                return
+            chunk = head + chunk
+        self.px4_texts.append((time.monotonic(), names[sev] if 0 <= sev < 8 else "INFO", chunk.rstrip("\t ")))
 
     def _on_event(self, ev: Any, _ud: Any) -> None:
         self.px4_texts.append((time.monotonic(), ev.log_level.name, str(ev.message)))
