@@ -33,8 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from daemon import ctl  # noqa: E402
 
-GROUND_TOL_M = 0.05
-TOUCH_VZ_M_S = 0.1
+GROUND_TOL_M = 0.1
+TOUCH_VZ_M_S = 0.15
 CONFIG = "control:\n  rate_hz: 50\n  profile: {profile}\nlog:\n  level: info\n  format: json\n"
 
 

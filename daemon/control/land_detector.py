@@ -57,11 +57,12 @@ def land_detector_step(
 
 
 # PX4's MC land detector: ground contact is "commanded down at >= 90 % of MPC_LAND_SPEED, yet
-# no vertical and no horizontal movement", held for a third of LNDMC_TRIG_TIME; then PX4's
-# position controller commands idle thrust (integrators reset) so that its maybe-landed and
-# landed stages can follow, and its commander disarms COM_DISARM_LAND after landed.
+# no vertical and no horizontal movement", held for its ground-contact trigger time (350 ms
+# times the MC detector's hysteresis factor 3, as daemon/sim/onboard.py's LandDetector); then
+# PX4's position controller commands idle thrust (integrators reset) so that its maybe-landed
+# and landed stages can follow, and its commander disarms COM_DISARM_LAND after landed.
 GROUND_CONTACT_DESCEND_FRACTION = 0.9
-GROUND_CONTACT_TIME_FRACTION = 1.0 / 3.0
+GROUND_CONTACT_TRIGGER_S = 0.35 * 3
 
 
 class GroundContactState(NamedTuple):
@@ -77,7 +78,7 @@ def ground_contact_step(
     land_speed: float,
     z_vel_max: float,
     xy_vel_max: float,
-    trig_time_s: float,
+    trigger_s: float = GROUND_CONTACT_TRIGGER_S,
 ) -> GroundContactState:
     if s.contact:
         return s
@@ -87,4 +88,4 @@ def ground_contact_step(
     if not (descending and still):
         return GroundContactState()
     t = s.since_s + dt
-    return GroundContactState(t >= trig_time_s * GROUND_CONTACT_TIME_FRACTION, t)
+    return GroundContactState(t >= trigger_s, t)

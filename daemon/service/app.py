@@ -51,6 +51,7 @@ from daemon.vehicle.link import CommandError, LinkConfig, Vehicle, check_vehicle
 log = structlog.get_logger("offboardd")
 
 CENTRE = Sticks(0.0, 0.0, 0.0, 0.5)
+LAND_IDLE_THRUST = 0.0  # the end of our land, from ground contact (see _tick)
 ARM_TEXT_WAIT_S = 0.3  # after a refused arm, how long PX4's reason may still take to arrive
 STREAM_BEFORE_START_S = 1.0  # PX4 wants the setpoint stream for about a second before OFFBOARD
 JUMP_CHECK_MAX_DT_S = 0.5  # beyond this gap between samples the velocity no longer predicts the position
@@ -349,8 +350,11 @@ class App:
         if self.sv.commanding and out is not None and finite and self.watchdog.tripped_s is None:
             if self._landing_idle(out, state):
                 # on the ground at the end of our land: idle thrust, level, as PX4's own land
-                # does at ground contact, so PX4's land detector and auto-disarm follow at once
-                self.vehicle.send_attitude(0.0, 0.0, math.degrees(out.yaw_rad), self.controller.params.thr_min)
+                # does at ground contact, so PX4's land detector and auto-disarm follow at once.
+                # Zero, not MPC_THR_MIN: without climb-rate control (attitude offboard) PX4's land
+                # detector counts the thrust as minimal only below MPC_MANTHR_MIN + 0.01 (0.09);
+                # at 0.12 real PX4 never reported landed (measured 2026-12-17, > 140 s).
+                self.vehicle.send_attitude(0.0, 0.0, math.degrees(out.yaw_rad), LAND_IDLE_THRUST)
             else:
                 self.vehicle.send_attitude(math.degrees(out.roll_rad), math.degrees(out.pitch_rad), math.degrees(out.yaw_rad), min(1.0, max(0.0, out.thrust)))
         self._notify(now)
@@ -370,9 +374,9 @@ class App:
         v = np.asarray(state.vel_ned, dtype=float).tolist()
         was = self._ground.contact
         self._ground = ground_contact_step(self._ground, float(np.asarray(out.vel_sp_ned)[2]), (v[0], v[1], v[2]), min(dt, 0.1),
-                                           p.land_speed, p.lnd_z_vel_max, p.lnd_xy_vel_max, p.lnd_trig_time_s)
+                                           p.land_speed, p.lnd_z_vel_max, p.lnd_xy_vel_max)
         if self._ground.contact and not was:
-            log.info("land_ground_contact", action="idle thrust", thrust=p.thr_min, after_s=round(self._ground.since_s, 3))
+            log.info("land_ground_contact", action="idle thrust", thrust=LAND_IDLE_THRUST, after_s=round(self._ground.since_s, 3))
         return self._ground.contact
 
     def _vehicle_state(self, snap: tm.Snapshot) -> VehicleState | None:

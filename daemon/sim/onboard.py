@@ -678,6 +678,7 @@ class LandDetector:
         self.xy_vel_max = params["LNDMC_XY_VEL_MAX"]
         self.rot_max = params["LNDMC_ROT_MAX"] * _DEG
         self.thr_min = params["MPC_THR_MIN"]
+        self.man_thr_min = params["MPC_MANTHR_MIN"]
         self.landed_time = params["LNDMC_TRIG_TIME"]
 
     @property
@@ -693,6 +694,7 @@ class LandDetector:
         vz_sp: float,
         hover_thrust: float,
         dt: float,
+        climb_rate_controlled: bool = True,
     ) -> None:
         self.landed_h.t_true_s = self.landed_time
         vz, vxy = vel[2], math.hypot(vel[0], vel[1])
@@ -714,7 +716,10 @@ class LandDetector:
         self.in_descend = _isfinite(vz_sp) and vz_sp >= 1.1 * self.z_vel_max
         hit_ground = self.in_descend and not vert_move
         gc = self.ground_contact.update((low_throttle or hit_ground) and not horiz_move and not vert_move, dt)
-        minimal = thrust_sp <= self.thr_min + (hover_thrust - self.thr_min) * 0.1
+        # PX4's _has_minimal_thrust: without climb-rate control (manual, attitude offboard) the
+        # thrust counts as minimal only up to MPC_MANTHR_MIN + 0.01 (real PX4 never reported
+        # landed under a companion's 0.12 idle, 2026-12-17; 0.0 landed it)
+        minimal = thrust_sp <= (self.thr_min + (hover_thrust - self.thr_min) * 0.1 if climb_rate_controlled else self.man_thr_min + 0.01)
         rotating = math.hypot(rates[0], rates[1]) > self.rot_max * widen
         ml = self.maybe_landed.update(gc and minimal and not rotating, dt)
         self.landed_h.update(ml, dt)

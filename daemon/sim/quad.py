@@ -513,7 +513,8 @@ class SimQuad:
     def _land_tick(self, e: Estimate, dt: float) -> None:
         vz_sp = self.vel_sp[2] if self.mode in POSITION_MODES else NAN
         vel = e.vel_ned if e.v_xy_valid else (NAN, NAN, NAN)
-        self.land_det.update(self.armed, vel, e.omega_frd, self.thrust_sp, vz_sp, self.hte.value, dt)
+        self.land_det.update(self.armed, vel, e.omega_frd, self.thrust_sp, vz_sp, self.hte.value, dt,
+                             climb_rate_controlled=self.mode in POSITION_MODES)
         if self.armed and self.mode in ATTITUDE_MODES:
             # mc_pos_control skips its take-off logic when the climb rate is not controlled.
             if not self.land_det.landed:

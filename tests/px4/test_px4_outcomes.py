@@ -80,3 +80,27 @@ def test_takeoff_refused_up_front_in_px4s_words_while_px4_is_not_ready(tmp_path)
             px4.truth.sleep_sim(1.0)
             assert not px4.truth.truth().armed
             assert "PX4 is not ready to arm" in d.status()["last_refused"]["reason"]
+
+
+def test_our_land_ends_disarmed_soon_after_touchdown_on_real_px4(px4, daemon):
+    """The daemon's own land to the end on real PX4: ctl waits for landed and disarmed, and PX4
+    disarms soon after touchdown (PX4's own AUTO.LAND: 6.5-7.4 s touchdown to disarm, measured
+    with bench/landing_end.py; with a 0.12 idle PX4's land detector never said landed)."""
+    d = daemon()
+    d.wait_ready()
+    ground_alt = px4.truth.truth().alt_m
+    r = d.cli("takeoff", "3", timeout_s=180)
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    px4.truth.wait_for(lambda t: t.alt_m - ground_alt > 2.5 and abs(t.vel_ned[2]) < 0.2, 40.0, "up at 3 m")
+    with px4.truth.record() as samples:
+        r = d.cli("land", timeout_s=240)
+        px4.truth.sleep_sim(0.3)
+    assert r.returncode == 0 and r.stdout.startswith("ok land: landed and disarmed"), (r.stdout, r.stderr, d.tail())
+    disarm = next(s for s in samples if not s.armed)
+    touchdown = None
+    for s in reversed([s for s in samples if s.t_s <= disarm.t_s]):
+        if s.alt_m - ground_alt > 0.1 or abs(s.vel_ned[2]) > 0.15:
+            break
+        touchdown = s
+    assert touchdown is not None
+    assert disarm.t_s - touchdown.t_s < 8.5, disarm.t_s - touchdown.t_s

@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import pytest
+
 from daemon.control.types import Mode
 from daemon.service import notice as N
 from daemon.service import outcome as O
@@ -174,16 +176,17 @@ def test_engage_release_and_failsafe_notices():
     assert not math.isnan(fs.sv.last_failsafe.t_s)
 
 
-def test_ground_contact_needs_a_commanded_descent_that_does_not_happen_for_a_third_of_the_trigger_time():
-    from daemon.control.land_detector import GroundContactState, ground_contact_step
+def test_ground_contact_needs_a_commanded_descent_that_does_not_happen_for_px4s_trigger_time():
+    from daemon.control.land_detector import GROUND_CONTACT_TRIGGER_S, GroundContactState, ground_contact_step
 
     def run(vel_sp_down: float, vel: tuple[float, float, float], seconds: float, s=GroundContactState()):
         for _ in range(int(round(seconds / 0.02))):
-            s = ground_contact_step(s, vel_sp_down, vel, 0.02, 0.7, 0.25, 1.5, 1.0)
+            s = ground_contact_step(s, vel_sp_down, vel, 0.02, 0.7, 0.25, 1.5)
         return s
 
-    assert not run(0.7, (0.0, 0.0, 0.1), 0.30).contact  # still, commanded down: not yet (1/3 s)
-    on = run(0.7, (0.0, 0.0, 0.1), 0.36)
+    assert GROUND_CONTACT_TRIGGER_S == pytest.approx(1.05)  # PX4: 350 ms x hysteresis factor 3
+    assert not run(0.7, (0.0, 0.0, 0.1), 1.0).contact  # still, commanded down: not yet
+    on = run(0.7, (0.0, 0.0, 0.1), 1.1)
     assert on.contact
     assert run(0.0, (0.0, 0.0, 0.5), 1.0, on).contact  # latched
     assert not run(0.7, (0.0, 0.0, 0.6), 2.0).contact  # descending: in the air
@@ -191,6 +194,6 @@ def test_ground_contact_needs_a_commanded_descent_that_does_not_happen_for_a_thi
     assert not run(0.7, (2.0, 0.0, 0.0), 2.0).contact  # sliding sideways
     assert not run(0.7, (math.nan, 0.0, 0.0), 2.0).contact
     # a pause in the conditions starts the count again
-    s = run(0.7, (0.0, 0.0, 0.0), 0.3)
+    s = run(0.7, (0.0, 0.0, 0.0), 1.0)
     s = run(0.7, (0.0, 0.0, 0.6), 0.02, s)
-    assert not run(0.7, (0.0, 0.0, 0.0), 0.3, s).contact
+    assert not run(0.7, (0.0, 0.0, 0.0), 1.0, s).contact
