@@ -52,6 +52,7 @@ from daemon.vehicle.link import CommandError, LinkConfig, Vehicle, check_vehicle
 log = structlog.get_logger("offboardd")
 
 CENTRE = Sticks(0.0, 0.0, 0.0, 0.5)
+LAND_IDLE_THRUST = 0.0  # the end of our land, from ground contact (see _tick)
 ARM_TEXT_WAIT_S = 0.3  # after a refused arm, how long PX4's reason may still take to arrive
 STREAM_BEFORE_START_S = 1.0  # PX4 wants the setpoint stream for about a second before OFFBOARD
 IDLE_TICK_HZ = 10.0  # not commanding: status, link and fallback checks; the vehicle flies itself
@@ -102,6 +103,11 @@ def hang_hook_seconds(env: dict[str, str] | os._Environ[str]) -> float | None:
     except ValueError:
         return None
     return s if 0.0 < s <= TEST_HANG_MAX_S else None
+
+
+def arm_refusal_reason(result: str, px4_words: list[str]) -> str:
+    """A refused arm in PX4's words when it gave some, with MAVSDK's result name after them."""
+    return f"{'; '.join(px4_words)} ({result})" if px4_words else result
 
 
 def limits_from_config(cfg: Config) -> S.Limits:
@@ -452,8 +458,11 @@ class App:
         if self.sv.commanding and out is not None and finite and self.watchdog.tripped_s is None:
             if self._landing_idle(out, state):
                 # on the ground at the end of our land: idle thrust, level, as PX4's own land
-                # does at ground contact, so PX4's land detector and auto-disarm follow at once
-                self.vehicle.send_attitude(0.0, 0.0, math.degrees(out.yaw_rad), self.controller.params.thr_min)
+                # does at ground contact, so PX4's land detector and auto-disarm follow at once.
+                # Zero, not MPC_THR_MIN: without climb-rate control (attitude offboard) PX4's land
+                # detector counts the thrust as minimal only below MPC_MANTHR_MIN + 0.01 (0.09);
+                # at 0.12 real PX4 never reported landed (measured 2026-12-17, > 140 s).
+                self.vehicle.send_attitude(0.0, 0.0, math.degrees(out.yaw_rad), LAND_IDLE_THRUST)
             else:
                 self.vehicle.send_attitude(math.degrees(out.roll_rad), math.degrees(out.pitch_rad), math.degrees(out.yaw_rad), min(1.0, max(0.0, out.thrust)))
         self._notify(now)
@@ -473,9 +482,9 @@ class App:
         v = np.asarray(state.vel_ned, dtype=float).tolist()
         was = self._ground.contact
         self._ground = ground_contact_step(self._ground, float(np.asarray(out.vel_sp_ned)[2]), (v[0], v[1], v[2]), min(dt, 0.1),
-                                           p.land_speed, p.lnd_z_vel_max, p.lnd_xy_vel_max, p.lnd_trig_time_s)
+                                           p.land_speed, p.lnd_z_vel_max, p.lnd_xy_vel_max)
         if self._ground.contact and not was:
-            log.info("land_ground_contact", action="idle thrust", thrust=p.thr_min, after_s=round(self._ground.since_s, 3))
+            log.info("land_ground_contact", action="idle thrust", thrust=LAND_IDLE_THRUST, after_s=round(self._ground.since_s, 3))
         return self._ground.contact
 
     def _vehicle_state(self, snap: tm.Snapshot) -> VehicleState | None:
@@ -701,7 +710,7 @@ class App:
             if e.result == "COMMAND_DENIED" and not self.vehicle.px4_texts_since(t0 - 0.5):
                 await asyncio.sleep(ARM_TEXT_WAIT_S)
             words = list(dict.fromkeys(self.vehicle.px4_texts_since(t0 - 0.5) + list(self.vehicle.arm_problems())))
-            reason = f"{'; '.join(words)} ({e.result})" if words else e.result
+            reason = arm_refusal_reason(e.result, words)
             log.warning("arm_failed", result=e.result, px4_says=words)
             ev = S.ArmResult(False, reason)
         self._apply(S.step(self.sv, ev, time.monotonic()), time.monotonic())
