@@ -144,6 +144,11 @@ class Px4Sitl:
         self._lock_fd: int | None = lock_fd
         self._owns_workdir = owns_workdir
         self.keep_workdir = False
+        self.boot_params: dict[str, float | int] = {}
+        # Why this instance must not be reused (a test changed it beyond what a landing undoes:
+        # a parameter, a drained battery, a failure); None while it is clean.
+        self.dirty: str | None = None
+        self.params_changed: dict[str, str] = {}
         self.mavsdk_url = f"udpin://127.0.0.1:{self.ports.onboard}"
         self.truth = GroundTruth(self.ports.truth, on_error=self._tail_note)
 
@@ -192,7 +197,22 @@ class Px4Sitl:
         return out
 
     def param_set(self, name: str, value: float | int) -> None:
+        """Set a parameter now; the instance then counts as changed (``dirty``) for reuse."""
         self.shell("param", "set", name, str(value))
+        self.params_changed[name] = str(value)
+        self.dirty = self.dirty or f"param {name} set to {value}"
+
+    def mark_dirty(self, reason: str) -> None:
+        """Do not hand this instance to another test (e.g. its battery was drained)."""
+        self.dirty = self.dirty or reason
+
+    def preflight_ok(self) -> tuple[bool, str]:
+        """PX4's own pre-arm verdict now (``commander check``): (armable, what it said)."""
+        try:
+            out = self.shell("commander", "check")
+        except (Px4Error, subprocess.TimeoutExpired) as exc:
+            return False, str(exc)
+        return "Preflight check: OK" in out, out.strip()
 
     def param_get(self, name: str) -> str:
         out = self.shell("param", "show", name)
@@ -246,9 +266,11 @@ def _stop_group(proc: subprocess.Popen[bytes]) -> None:
 
 def start_px4(params: Mapping[str, float | int] | None = None, *, run_sh: Path | None = None,
               workdir: Path | None = None, wait_armable: bool = True, gt_rate_hz: int = 100,
-              preferred_instance: int | None = None) -> Px4Sitl:
+              preferred_instance: int | None = None, heartbeat_rate_hz: int = 20) -> Px4Sitl:
     """Start PX4 SITL on a free instance and wait until it is up (and armable, by default:
-    commander's "Ready for takeoff!"). Raises Px4Error with the log tail when it does not come up."""
+    commander's "Ready for takeoff!"). PX4's HEARTBEAT on the ground-truth link (its reported
+    mode, ``Truth.mode``) is raised to ``heartbeat_rate_hz`` (PX4: 1 Hz), so a mode change is seen
+    within 1/rate s; the onboard link the daemon uses is untouched. Raises Px4Error with the log tail when it does not come up."""
     exe = run_sh or find_run_sh()
     if exe is None:
         raise Px4Error(HOW_TO_GET)
@@ -268,8 +290,13 @@ def start_px4(params: Mapping[str, float | int] | None = None, *, run_sh: Path |
         os.close(lock_fd)
         raise
     px4 = Px4Sitl(proc, instance, lock_fd, wd, owns)
+    px4.boot_params = dict(params or {})
     try:
         px4.wait_log(re.escape(READY_LINE))
+        if heartbeat_rate_hz:
+            # PX4 sends its mode in a 1 Hz HEARTBEAT; judging a time to Hold needs it finer.
+            px4.shell("mavlink", "stream", "-r", str(heartbeat_rate_hz), "-s", "HEARTBEAT",
+                      "-u", str(px4.ports.truth_px4))
         if wait_armable:
             px4.wait_log(re.escape(ARMABLE_LINE))
         px4.truth.truth()  # ground truth flows

@@ -82,6 +82,14 @@ def put_estimate(latest: Latest[Odometry], od: Odometry, t_mono: float | None = 
     return True
 
 
+def fast_interval(dt_s: float, rate_hz: float) -> bool:
+    """Whether two consecutive position samples ``dt_s`` apart (vehicle time) show the control-rate
+    stream rather than the standby one (a few Hz). Up to two control periods, for a missed sample;
+    at least 30 ms, because EKF2 makes an estimate every 8 ms (250 Hz asked for gives 125 Hz, and
+    50 Hz gives 16/24 ms intervals); at most 150 ms, below any standby interval."""
+    return 0.0 < dt_s <= min(0.15, max(2.0 / rate_hz, 0.03))
+
+
 def rotate_frd_to_ned(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     w, x, y, z = q
     r = np.array(
@@ -128,13 +136,17 @@ def unit_quaternion(q: Any) -> np.ndarray | None:
     """q (w, x, y, z) normalised, or None unless it is finite with a norm near 1 (a rotation)."""
     if q is None:
         return None
-    a = np.asarray(q, dtype=float)
-    if a.shape != (4,) or not np.all(np.isfinite(a)):
+    # plain floats: once per tick, and numpy's per-call cost dominates on a 4-vector
+    try:
+        c = [float(x) for x in (q.tolist() if isinstance(q, np.ndarray) else q)]
+    except (TypeError, ValueError):
         return None
-    n = float(np.linalg.norm(a))
+    if len(c) != 4 or not all(math.isfinite(x) for x in c):
+        return None
+    n = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
     if abs(n - 1.0) > 0.05:
         return None
-    return a / n
+    return np.array([c[0] / n, c[1] / n, c[2] / n, c[3] / n])
 
 
 def yaw_of(q: np.ndarray) -> float:
@@ -257,4 +269,6 @@ class Snapshot:
     rc_fields: dict[str, Any] | None
     link_age_s: float
     link_rtt_s: float = math.nan  # least of the last TIMESYNC round trips (NaN: not measured lately)
+    armable: bool = True  # MAVSDK health.is_armable (PX4's pre-arm checks pass)
+    home_ok: bool = True  # MAVSDK health.is_home_position_ok
     extra: dict[str, Any] = field(default_factory=dict)

@@ -26,6 +26,7 @@ import math
 import os
 import signal
 import tempfile
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -51,6 +52,127 @@ class Result:
     injected: bool = True
 
 
+# ---------------------------------------------------------------------------- the outcome rule
+# A degraded-link fault has ONE expected outcome, decided before the row flies from the fault's
+# size against the daemon's own configured bounds (``failsafe.*`` of the config the row flies):
+#
+#   keeps flying  when every size <= bound / margin   (well inside every bound)
+#   fails safe    when some size  >= bound * margin   (well beyond one: that one's reason)
+#
+# A size between bound / margin and bound * margin is not a row: its outcome would depend on
+# the host's timing (run to run it could go either way, and a regression from one to the other
+# could not be seen). The sizes are deterministic (a fixed delay; a loss PATTERN, not a random
+# percentage: of every n datagrams of each message id the first k are lost, so a stream at f Hz
+# has gaps of exactly (k + 1) / f s), so the comparison is exact. Both sides of each bound are
+# rows. The same Outcome / decide() serve any vehicle (the real-PX4 matrix computes its sizes
+# from PX4's rates the same way).
+KEEPS_FLYING = "keeps flying"
+FAILS_SAFE = "fails safe"
+MARGIN = 2.0
+
+
+@dataclass(frozen=True)
+class Size:
+    """One quantity a fault produces, and the configured bound it is judged against."""
+
+    what: str  # e.g. "TIMESYNC round trip"
+    value_s: float  # the fault's size
+    bound: str  # the config key, e.g. "failsafe.link_latency_max_s"
+    bound_s: float  # its value in the config the row flies
+    reason: str  # the failsafe reason when it is crossed
+    margin: float = MARGIN  # how far inside / beyond the bound counts as clear (>= 1.5)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    kind: str  # KEEPS_FLYING | FAILS_SAFE
+    reason: str | None  # the failsafe reason the daemon must record (FAILS_SAFE)
+    rule: str  # the comparisons that decided it, with the numbers (goes into docs/RELIABILITY.md)
+
+
+class NotARow(ValueError):
+    """A fault size too close to its bound to have one outcome."""
+
+
+class Inconclusive(Exception):
+    """The host, not the fault, decided this flight (see HostStallProbe): fly the row again."""
+
+
+class HostStallProbe:
+    """Evidence that the host, not the fault, held things up: a thread of the test process (the
+    in-process daemon's process) notes how late its own 10 ms sleeps wake up, and the simulated
+    vehicle reports the sim time it had to skip (``slipped_s``: it fell more than 100 ms behind
+    the wall clock). A stall longer than the margin a row keeps from a staleness bound means the
+    host (other people's jobs on a shared machine) held the daemon or the vehicle up for that
+    long, so a staleness failsafe then is the host's doing, not the injected fault's."""
+
+    def __init__(self, h: "Harness | None" = None) -> None:
+        self.h = h
+        self.max_late_s = 0.0
+        self.sim_slipped_s = 0.0
+        self._slip0 = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="host-stall-probe", daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            t = time.monotonic()
+            self._stop.wait(0.01)
+            self.max_late_s = max(self.max_late_s, time.monotonic() - t - 0.01)
+
+    def _slipped(self) -> float:
+        loop = self.h.sim.control.status().get("loop") if self.h is not None else None
+        return float(loop["slipped_s"]) if loop else 0.0
+
+    def __enter__(self) -> "HostStallProbe":
+        self._slip0 = self._slipped()
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+        self.sim_slipped_s = self._slipped() - self._slip0
+
+    @property
+    def stall_s(self) -> float:
+        """The longest hold-up the evidence can show (the sim runs 100 ms behind before it skips)."""
+        return max(self.max_late_s, self.sim_slipped_s + 0.1 if self.sim_slipped_s > 0 else 0.0)
+
+    def __str__(self) -> str:
+        return f"process held up {self.max_late_s:.2f} s, vehicle skipped {self.sim_slipped_s:.2f} s"
+
+
+STALENESS = ("position_stale", "attitude_stale", "loop_stalled")
+
+
+def host_explains(h: Harness, probe: HostStallProbe, fault_gap_s: float) -> bool:
+    """A staleness failsafe in a row whose fault alone keeps samples ``fault_gap_s`` apart is the
+    host's when the process was held up for (nearly) the rest of the bound."""
+    fs = h.app.sv.last_failsafe
+    if fs is None:  # released: PX4's own offboard loss needs COM_OF_LOSS_T without setpoints
+        return h.app.sv.state == S.State.RELEASED and probe.stall_s >= 0.9
+    return fs.reason in STALENESS and probe.stall_s >= fs.bound - fault_gap_s - 0.05
+
+
+def decide(sizes: list[Size]) -> Outcome:
+    """The outcome of a fault of these sizes. The first size (in the order given: give them in
+    the order they would trip) that is clearly beyond its bound decides the reason."""
+    rules = []
+    beyond = None
+    for z in sizes:
+        if z.value_s >= z.bound_s * z.margin:
+            rules.append(f"{z.what} {z.value_s:g} s >= {z.margin:g} x {z.bound} {z.bound_s:g} s")
+            beyond = beyond or z
+        elif z.value_s <= z.bound_s / z.margin:
+            rules.append(f"{z.what} {z.value_s:g} s <= {z.bound} {z.bound_s:g} s / {z.margin:g}")
+        else:
+            raise NotARow(f"{z.what} {z.value_s:g} s is within a factor {z.margin:g} of {z.bound} {z.bound_s:g} s")
+    if beyond is not None:
+        return Outcome(FAILS_SAFE, beyond.reason, "; ".join(rules))
+    return Outcome(KEEPS_FLYING, None, "; ".join(rules))
+
+
 @dataclass(frozen=True)
 class Row:
     name: str
@@ -61,6 +183,7 @@ class Row:
     run: Callable[[], Awaitable[Result]] | None
     needs: str = ""
     short: bool = False  # in the test suite's short matrix
+    outcome: Outcome | None = None  # decided by the rule above (degraded-link rows)
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -311,31 +434,85 @@ async def row_estimate_invalid() -> Result:
     return await body()
 
 
-def _keeps_flying(fault: str, kw: dict[str, Any], seconds: float, max_dev_m: float):
-    """Degraded link: either keeps flying within max_dev_m, or fails safe to Hold; never a crash."""
+def _degraded_link(fault: str, kw: dict[str, Any], outcome: Outcome, seconds: float, max_dev_m: float, bound_s: float,
+                   gap_s: float = 0.0):
+    """A degraded link for ``seconds``: the row's one outcome (see decide()), nothing else.
+    KEEPS_FLYING: engaged in OFFBOARD throughout, no failsafe, ground truth within max_dev_m.
+    FAILS_SAFE: Hold within bound_s (sim time) with exactly the expected failsafe reason."""
 
     @inproc()
     async def body(h: Harness, track: Track) -> Result:
         t0 = (await now_sim(h))["t_s"]
         await h.inject(fault, **kw)
-        await watch_for(h, seconds, track)
-        await h.inject("clear")
-        await watch_for(h, 1.0, track)
+        if outcome.kind == FAILS_SAFE:
+            dt = await reach_mode(h, (HOLD,), t0, bound_s, track)
+            await h.until_state(lambda a: a.sv.last_failsafe is not None, 5.0)
+            reason = failsafe_reason(h)
+            check(reason == outcome.reason, f"failed safe by {reason}, the rule says {outcome.reason} ({outcome.rule})")
+            await h.inject("clear")
+            await braked(h, track)
+            await daemon_alive(h)
+            return Result(True, dt, f"{reason} -> Hold after {dt:.2f} s; max dev {track.max_dev_m:.2f} m", (reason,))  # type: ignore[arg-type]
+        with HostStallProbe(h) as probe:
+            await watch_for(h, seconds, track)
         reason = failsafe_reason(h)
-        if h.app.sv.state == S.State.ENGAGED:
-            check(track.modes == ["OFFBOARD"], f"modes {track.modes}")
-            check(track.max_dev_m <= max_dev_m, f"kept flying but moved {track.max_dev_m:.2f} m > {max_dev_m} m")
-            out = f"kept flying OFFBOARD for {seconds:.0f} s, max dev {track.max_dev_m:.2f} m"
-            t_safe = None
-        else:
-            check(HOLD in track.modes or LAND in track.modes, f"left engaged without Hold/Land: {track.modes}")
-            check(reason is not None, "left engaged without a failsafe reason")
-            out = f"failed safe ({reason}) -> {track.modes}; max dev {track.max_dev_m:.2f} m"
-            t_safe = min(track.first_t[m] for m in (HOLD, LAND) if m in track.first_t) - t0
+        await h.inject("clear")
+        if h.app.sv.state != S.State.ENGAGED and host_explains(h, probe, gap_s):
+            raise Inconclusive(f"{reason or h.app.sv.released_by} while the host stalled: {probe}")
+        fs = h.app.sv.last_failsafe
+        what = f"{reason} ({fs.value:.3f} vs bound {fs.bound:g})" if fs is not None else f"released by {h.app.sv.released_by}"
+        if h.app.sv.state != S.State.ENGAGED:
+            evs = [e for e in (await asyncio.to_thread(h.sim.control.events))[0] if e.get("event") in ("failsafe", "mode")][-3:]
+            what += f"; vehicle events {evs}"
+        check(reason is None and h.app.sv.state == S.State.ENGAGED,
+              f"did not keep flying: {what}, daemon {h.app.sv.state.value}, modes {track.modes}, {probe}; "
+              f"the rule says it keeps flying ({outcome.rule})")
+        check(track.modes == ["OFFBOARD"], f"modes {track.modes}")
+        check(track.max_dev_m <= max_dev_m, f"kept flying but moved {track.max_dev_m:.2f} m > {max_dev_m} m")
         await daemon_alive(h)
-        return Result(True, t_safe, out, (reason,) if reason else ())
+        return Result(True, None, f"kept flying OFFBOARD for {seconds:g} s, max dev {track.max_dev_m:.2f} m")
 
     return body
+
+
+def _cfg() -> Any:
+    from daemon.config import loads
+
+    return loads(BASE_CONFIG, "matrix.yaml")  # what the rows fly (inproc() adds nothing to it)
+
+
+def _delay_row(name: str, delay_s: float, seconds: float = 10.0) -> Row:
+    """A one-way delay d both ways (the sim delays both directions): the TIMESYNC round trip is
+    2 d, judged against failsafe.link_latency_max_s. (Position samples arrive late but steadily:
+    their age on arrival does not grow, so position_stale_s is not the bound a delay crosses.)"""
+    fs = _cfg().failsafe
+    out = decide([Size("TIMESYNC round trip", 2 * delay_s, "failsafe.link_latency_max_s", fs.link_latency_max_s, "link_latency")])
+    # 3 answers in a row over the bound, TIMESYNC about 1 Hz: up to ~4 s after the injection
+    bound = 4.0 + 2 * delay_s
+    return Row(name, f"telemetry delayed {delay_s * 1e3:g} ms", f"sim link_delay delay_s={delay_s:g} both ways for {seconds:g} s",
+               (f"{out.kind}: " + ("Hold by link_latency" if out.kind == FAILS_SAFE else "OFFBOARD within 0.5 m, no failsafe")),
+               bound if out.kind == FAILS_SAFE else None,
+               _degraded_link("link_delay", {"delay_s": delay_s}, out, seconds, 0.5, bound, 1.0 / _cfg().control.rate_hz),
+               outcome=out)
+
+
+def _loss_row(name: str, drop: int, of: int, seconds: float = 10.0, short: bool = False) -> Row:
+    """Of every ``of`` datagrams of each message id, each way, the first ``drop`` are lost: the
+    position stream (ODOMETRY at the control rate) then has gaps of (drop + 1) / rate, judged
+    against failsafe.position_stale_s; the heartbeat (1 Hz) gaps of (drop + 1) s, against
+    failsafe.link_lost_s. The heartbeat side's margin is 1.5 (one lost heartbeat already makes
+    a 2 s gap against the 3 s bound)."""
+    cfg = _cfg()
+    fs, rate = cfg.failsafe, cfg.control.rate_hz
+    out = decide([Size("position sample gap", (drop + 1) / rate, "failsafe.position_stale_s", fs.position_stale_s, "position_stale"),
+                  Size("heartbeat gap", (drop + 1) * 1.0, "failsafe.link_lost_s", fs.link_lost_s, "link_lost", margin=1.5)])
+    bound = (fs.position_stale_s if out.reason == "position_stale" else fs.link_lost_s) + 1.5
+    return Row(name, f"packet loss {drop} of every {of} ({100 * drop / of:.0f} %)",
+               f"sim packet_loss drop={drop} of={of} (each message id, each way) for {seconds:g} s",
+               f"{out.kind}: " + (f"Hold by {out.reason}" if out.kind == FAILS_SAFE else "OFFBOARD within 0.5 m, no failsafe"),
+               bound if out.kind == FAILS_SAFE else None,
+               _degraded_link("packet_loss", {"drop": drop, "of": of}, out, seconds, 0.5, bound, (drop + 1) / rate),
+               short=short, outcome=out)
 
 
 async def row_mode_switch() -> Result:
@@ -519,18 +696,30 @@ async def row_motor_failure() -> Result:
                       f"daemon stopped commanding ({h.app.sv.state.value}, {reason}), still running", (str(reason),))
 
 
+GUST_E_M_S, GUST_M_S = 4.0, 1.0
+
+
 async def row_gust() -> Result:
+    """One outcome: a wind the controller holds against keeps flying, the tracking error (ground
+    truth from the hold point) under half of failsafe.tracking_error_max_m, so tracking_error
+    cannot trip. (8 m/s with 4 m/s gusts blew it 6-7 m off, next to the 5 m bound: either
+    outcome, run to run; not a row.)"""
     @inproc()
     async def body(h: Harness, track: Track) -> Result:
-        await h.inject("wind", n=0.0, e=8.0, d=0.0, gust=4.0)
-        await watch_for(h, 8.0, track)
+        half = h.app.cfg.failsafe.tracking_error_max_m / 2
+        await h.inject("wind", n=0.0, e=GUST_E_M_S, d=0.0, gust=GUST_M_S)
+        with HostStallProbe(h) as probe:
+            await watch_for(h, 8.0, track)
         await h.inject("wind", n=0.0, e=0.0, d=0.0, gust=0.0)
-        await braked(h, track)
         reason = failsafe_reason(h)
-        check(h.app.sv.state == S.State.ENGAGED or HOLD in track.modes, f"neither flying nor Hold: {track.modes}")
+        if h.app.sv.state != S.State.ENGAGED and host_explains(h, probe, 1.0 / h.app.cfg.control.rate_hz):
+            raise Inconclusive(f"{reason or h.app.sv.released_by} while the host stalled: {probe}")
+        await braked(h, track)
+        check(h.app.sv.state == S.State.ENGAGED and track.modes == ["OFFBOARD"] and reason is None,
+              f"did not keep flying: {h.app.sv.state.value} {track.modes} {reason}")
+        check(track.max_dev_m < half, f"blown {track.max_dev_m:.2f} m off: not clear of tracking_error_max_m / 2 = {half:g} m")
         await daemon_alive(h)
-        what = "kept flying" if h.app.sv.state == S.State.ENGAGED else f"failsafe {reason} -> Hold"
-        return Result(True, None, f"8 m/s + 4 m/s gusts: {what}; max dev {track.max_dev_m:.2f} m", (reason,) if reason else ())
+        return Result(True, None, f"{GUST_E_M_S:g} m/s + {GUST_M_S:g} m/s gusts: kept flying; max dev {track.max_dev_m:.2f} m (< {half:g} m)")
 
     return await body()
 
@@ -621,9 +810,14 @@ def _events(d: Any, name: str) -> list[dict[str, Any]]:
     return [e for e in d.log_events() if e.get("event") == name]
 
 
+def _in_temp_dir(go: Callable[[str], Result]) -> Result:
+    """Run a process row with a temp dir of its own (config, socket, log), removed after."""
+    with tempfile.TemporaryDirectory(prefix="offboardd-matrix-") as tmp:
+        return go(tmp)
+
+
 async def row_sigkill() -> Result:
-    def go() -> Result:
-        tmp = tempfile.mkdtemp(prefix="offboardd-matrix-")
+    def go(tmp: str) -> Result:
         with start_sim() as sim:
             with daemon_process(sim, tmp=tmp) as d:
                 tr = _proc_fly(sim, d)
@@ -655,12 +849,11 @@ async def row_sigkill() -> Result:
                 return Result(True, dt, f"PX4 offboard loss (COM_OBL_RC_ACT={sim.control.get_param('COM_OBL_RC_ACT')}) -> Hold; restarted daemon: {st['state']}, "
                               f"0 setpoints, 0 mode commands, vehicle in Hold moved {track2.max_dev_m:.2f} m", ("px4 offboard_lost",))
 
-    return await asyncio.to_thread(go)
+    return await asyncio.to_thread(_in_temp_dir, go)
 
 
 async def row_sigterm() -> Result:
-    def go() -> Result:
-        tmp = tempfile.mkdtemp(prefix="offboardd-matrix-")
+    def go(tmp: str) -> Result:
         with start_sim() as sim, daemon_process(sim, tmp=tmp) as d:
             tr = _proc_fly(sim, d)
             track = Track(p0=list(tr["pos_ned"]))
@@ -677,12 +870,11 @@ async def row_sigterm() -> Result:
             check(bool(_events(d, "shutdown_hold")), "no shutdown_hold event")
             return Result(True, dt, f"exit 0 after {took:.2f} s wall; Hold kept", ("shutdown_hold",))
 
-    return await asyncio.to_thread(go)
+    return await asyncio.to_thread(_in_temp_dir, go)
 
 
 async def row_reload_broken() -> Result:
-    def go() -> Result:
-        tmp = tempfile.mkdtemp(prefix="offboardd-matrix-")
+    def go(tmp: str) -> Result:
         with start_sim() as sim, daemon_process(sim, tmp=tmp) as d:
             tr = _proc_fly(sim, d)
             track = Track(p0=list(tr["pos_ned"]))
@@ -698,7 +890,7 @@ async def row_reload_broken() -> Result:
             check(d.proc.poll() is None, "daemon exited")
             return Result(True, None, f"rejected ({ev[-1].get('error', '')[:80]}); kept flying, dev {track.max_dev_m:.2f} m", ("reload_rejected",))
 
-    return await asyncio.to_thread(go)
+    return await asyncio.to_thread(_in_temp_dir, go)
 
 
 # ---------------------------------------------------------------------------- the table
@@ -724,12 +916,11 @@ ROWS: tuple[Row, ...] = (
     Row("estimate_invalid", "estimate invalid", "sim estimate_invalid (estimator declares position invalid; PX4 then stops LOCAL_POSITION_NED)",
         "failsafe with action Land; the vehicle leaves OFFBOARD and comes down (Land, or PX4's own failsafe without a position) and lands without a crash", 1.5,
         row_estimate_invalid),
-    Row("telemetry_delay_200ms", "telemetry delayed 200 ms", "sim link_delay delay_s=0.2 for 10 s (the sim delays both directions: 0.4 s round trip)",
-        "keeps flying OFFBOARD within 0.5 m (or fails safe to Hold); no crash", None, _keeps_flying("link_delay", {"delay_s": 0.2}, 10.0, 0.5)),
-    Row("packet_loss_20", "packet loss 20 %", "sim packet_loss pct=20 each way for 10 s",
-        "keeps flying within 0.5 m (or fails safe to Hold); no crash", None, _keeps_flying("packet_loss", {"pct": 20.0}, 10.0, 0.5)),
-    Row("packet_loss_50", "packet loss 50 %", "sim packet_loss pct=50 each way for 10 s",
-        "keeps flying within 1 m or fails safe to Hold; no crash", None, _keeps_flying("packet_loss", {"pct": 50.0}, 10.0, 1.0)),
+    _delay_row("telemetry_delay_30ms", 0.03),
+    _delay_row("telemetry_delay_200ms", 0.2),
+    _loss_row("packet_loss_1_of_2", 1, 2, short=True),
+    _loss_row("packet_loss_5_of_6", 5, 6, short=True),
+    _loss_row("packet_loss_29_of_30", 29, 30),
     Row("pilot_mode_switch", "PX4 leaves OFFBOARD: mode switch", "sim mode_switch POSCTL (pilot's switch)",
         "released, pilot not fought for 3 s", 1.5, row_mode_switch),
     Row("pilot_rc_override", "PX4 leaves OFFBOARD: RC override", "COM_RC_OVERRIDE=3, sim sticks roll 0.6",
@@ -746,8 +937,8 @@ ROWS: tuple[Row, ...] = (
         "Land (daemon battery_low or PX4's battery failsafe), landed without crash", 8.0, row_battery),
     Row("motor_failure", "motor failure", "sim motor_fail motor=0",
         "daemon stops commanding (failsafe/released), keeps running; a quad on 3 motors crashes (physics)", None, row_motor_failure),
-    Row("strong_gust", "strong gust", "sim wind e=8 m/s gust=4 m/s for 8 s",
-        "no crash; keeps flying or tracking_error -> Hold", None, row_gust),
+    Row("gust", "gust", f"sim wind e={GUST_E_M_S:g} m/s gust={GUST_M_S:g} m/s for 8 s",
+        "keeps flying: OFFBOARD, no failsafe, blown off by less than failsafe.tracking_error_max_m / 2", None, row_gust),
     Row("loop_stall", "event loop stalled 0.6 s", "time.sleep(0.6) inside the daemon's event loop",
         "watchdog (a thread) stops the stream during the stall: Hold before the loop resumes (< 0.6 s), loop_stalled, no silent re-take", 0.6, row_loop_stall),
     Row("sigkill", "daemon SIGKILLed mid-flight", "SIGKILL to `offboardd run`, then a second `offboardd run` on the same socket/port",
@@ -761,16 +952,26 @@ ROWS: tuple[Row, ...] = (
 )
 
 
-async def run_row(row: Row) -> Result:
+async def run_row(row: Row, attempts: int = 3) -> Result:
+    """Fly the row; a flight the host decided (Inconclusive) is flown again, up to ``attempts``."""
     if row.run is None:
         return Result(False, None, f"not injected: needs {row.needs}", (), injected=False)
-    try:
-        return await row.run()
-    except RowFailed as e:
-        return Result(False, None, str(e))
-    except Exception as e:  # a harness failure is a failed row, with the cause
-        tb = traceback.format_exception_only(type(e), e)[-1].strip()
-        return Result(False, None, f"error: {tb[:400]}")
+    notes = []
+    for _ in range(attempts):
+        try:
+            res = await row.run()
+        except Inconclusive as e:
+            notes.append(str(e))
+            continue
+        except RowFailed as e:
+            res = Result(False, None, str(e))
+        except Exception as e:  # a harness failure is a failed row, with the cause
+            tb = traceback.format_exception_only(type(e), e)[-1].strip()
+            res = Result(False, None, f"error: {tb[:400]}")
+        if notes:
+            res.detail += f" (flown {len(notes) + 1} times: {'; '.join(notes)})"
+        return res
+    return Result(False, None, f"inconclusive {attempts} times, the host decided every flight: {'; '.join(notes)}")
 
 
 def run_rows_sync(rows: list[Row] | tuple[Row, ...], on_result: Callable[[Row, Result], None] | None = None) -> list[tuple[Row, Result]]:
