@@ -3,7 +3,8 @@
 - ``installed`` (session): root file system, wheelhouse and /opt/offboardd (tests/systemd/
   nspawn.py; all cached under /var/cache/offboardd-tests and built under a file lock, so the
   xdist workers share one build). Skips with one line only where no container can boot here.
-- ``box`` (module): a booted container with the README's install lines run in it.
+- ``box`` (session, one per xdist worker): a booted container with the README's install lines
+  run in it. Each test starts its own vehicle and daemon in it and stops them when done.
 - In CI (CI=true) a skip of this tier is an error: the tier must run there.
 - A failing test of this tier carries the container's journal in its report.
 """
@@ -37,7 +38,7 @@ def installed(tmp_path_factory):
     inst.release()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def box(installed, tmp_path_factory):
     b = boot_box(installed, tmp_path_factory.mktemp("nspawn-box"))
     try:

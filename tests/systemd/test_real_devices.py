@@ -63,6 +63,7 @@ def probe_unit(unit_text: str) -> str:
 
 def test_the_service_opens_an_allowed_serial_class_and_nothing_else(box):
     box.retire_install_sim()  # its RuntimeDirectory is the probe's too: not both at once
+    box.c.run(["systemctl", "stop", "offboardd.service"], check=False)
     for path, (kind, major, minor, group, mode) in NODES.items():
         box.c.run(f"rm -f {path} && mknod -m {mode} {path} {kind} {major} {minor} && chgrp {group} {path}")
     box.c.write(PROBE_PATH, PROBE, 0o644)

@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from tests.systemd.realsys import HOLD, WALL_S, Service, restart_on, takeoff, wait_status
+from tests.systemd.realsys import HOLD, WALL_S, restart_on, takeoff, wait_status
 
 pytestmark = pytest.mark.timeout(600)
 
