@@ -4,8 +4,8 @@ Each row (tests/reliability/matrix.py) starts a fresh daemon + sim (real MAVLink
 loopback), flies to a hover, injects one fault and judges the outcome on the sim's ground
 truth and clock. Rows the sim cannot inject are listed as "not injected: needs ...".
 
-    /work/venv/bin/python bench/fault_matrix.py                 # all rows, writes the doc
-    /work/venv/bin/python bench/fault_matrix.py --only sigkill loop_stall --no-write
+    .venv/bin/python bench/fault_matrix.py                 # all rows, writes the doc
+    .venv/bin/python bench/fault_matrix.py --only sigkill loop_stall --no-write
 
 Last line: ``fault_matrix rows=N passed=P failed=F not_injected=K wall_s=...``.
 """
@@ -63,6 +63,18 @@ def render(results: list[tuple[Row, Result]], wall_s: float, soak_section: str, 
         "  quadrotor on three motors cannot fly), the expected mode within the bound, the daemon still",
         "  running and answering `status` (except after SIGKILL), and the failsafe reason recorded.",
         "- Rows injected at the vehicle boundary (the sim cannot produce the fault) say so under *How*.",
+        "- **One outcome per row.** A degraded-link row (delay, packet loss) has its outcome decided before",
+        "  it flies, from the fault's size against the daemon's own configured bounds",
+        "  (`tests/reliability/matrix.py` `decide()`): *keeps flying* when every size is at most bound / 2,",
+        "  *fails safe* (that bound's reason) when one is at least 2 x its bound (1.5 for the 1 Hz heartbeat",
+        "  against `link_lost_s`); a size in between is not a row. Sizes are deterministic: a fixed delay, and",
+        "  a loss *pattern* (of every n datagrams of each message id the first k are lost, so a stream at f Hz",
+        "  has gaps of exactly (k + 1) / f s) instead of a random percentage. The rule, with its numbers, is",
+        "  under *Expected*; both sides of each bound are rows.",
+        "- A keep-flying row that fails safe by a staleness reason while the host visibly stalled (a probe thread",
+        "  of the daemon's process woke that late, or the simulated vehicle had to skip sim time) for the rest of",
+        "  the bound is *inconclusive* (the host, not the fault, decided it) and flown again, up to 3 times; the",
+        "  result says so.",
         "",
         "| Fault | How injected | Expected | Bound (s) | Time to safe (s) | Result | Measured / reason |",
         "|---|---|---|---|---|---|---|",
@@ -73,7 +85,8 @@ def render(results: list[tuple[Row, Result]], wall_s: float, soak_section: str, 
         detail = r.detail
         if r.reasons:
             detail += f" [reasons: {', '.join(x for x in r.reasons if x)}]"
-        out.append(f"| {_cell(row.fault)} | {_cell(row.how)} | {_cell(row.expected)} | {bound} | {t} | {verdict(r)} | {_cell(detail)} |")
+        expected = row.expected + (f" (rule: {row.outcome.rule})" if getattr(row, "outcome", None) is not None else "")
+        out.append(f"| {_cell(row.fault)} | {_cell(row.how)} | {_cell(expected)} | {bound} | {t} | {verdict(r)} | {_cell(detail)} |")
     out += ["", "## Not injected", ""]
     nots = [(row, r) for row, r in results if not r.injected]
     out += [f"- {row.fault}: not injected: needs {row.needs}" for row, _ in nots] or ["- none"]
@@ -86,10 +99,15 @@ def render(results: list[tuple[Row, Result]], wall_s: float, soak_section: str, 
         "## Hostile input (tests/reliability)",
         "",
         "- `test_hostile_socket.py`: hypothesis-fuzzed request lines (malformed JSON, wrong types, NaN/inf,",
-        "  400-digit integers, cut-short lines, binary) against a daemon hovering engaged: each answered with one",
-        "  error line or dropped, the state, setpoint and ground truth unchanged; a line over",
-        "  `limits.max_request_bytes`, a partial line, a 3000-line flood, 3x `max_clients` clients at once;",
-        "  clients that connect and hang; RSS under hostile clients; world-accessible socket modes at start-up.",
+        "  400-digit integers, cut-short lines, binary) and requests valid except for exactly one fault, for every",
+        "  command with arguments (`tests/protocol_spec.py`), against a daemon hovering engaged. The oracle is",
+        "  that independent description of the protocol, not the parser: every line it rejects must be answered",
+        "  `ok: false` naming the faulty field, and no command may be accepted; the state, setpoint and ground",
+        "  truth unchanged, or, if the daemon failed safe meanwhile, shown not to be the requests' doing (they",
+        "  took < loop_stall_s / 2 of the loop thread's CPU between any two control ticks). A line over",
+        "  `limits.max_request_bytes`, a partial line, a 3000-line flood (judged the same way, not by \"no",
+        "  failsafe at all\"), 3x `max_clients` clients at once; clients that connect and hang; RSS under",
+        "  hostile clients; world-accessible socket modes at start-up.",
         "- `test_config_fuzz.py`: the shipped example config broken one edit at a time (hostile leaf values,",
         "  misspelt keys, deep nesting, alias bombs, truncation): `load_config` and `check-config` give a",
         "  named error or a config of finite values, never a traceback; SIGHUP reloads of such files on a",
@@ -117,7 +135,18 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", metavar="ROW", help="run only these rows (names: see --list)")
     ap.add_argument("--list", action="store_true", help="list the row names and exit")
     ap.add_argument("--no-write", action="store_true", help="do not write docs/RELIABILITY.md")
-    args = ap.parse_args()
+    ap.add_argument("--vehicle", choices=("sim", "px4"), default="sim",
+                    help="px4: the real-PX4 rows (bench/fault_matrix_px4.py), their own table in the doc")
+    args, rest = ap.parse_known_args()
+    if args.vehicle == "px4":
+        from bench.fault_matrix_px4 import main as main_px4
+
+        argv = [a for a in sys.argv[1:] if not a.startswith("--vehicle")]
+        if "px4" in argv and "--vehicle" in sys.argv:  # "--vehicle px4" (two words): drop the value
+            argv.remove("px4")
+        return main_px4(argv)
+    if rest:
+        ap.error(f"unrecognized arguments: {' '.join(rest)}")
     if args.list:
         for row in ROWS:
             print(f"{row.name:24s} {row.fault}")
@@ -130,6 +159,9 @@ def main() -> int:
     from daemon.logging_setup import setup_logging
 
     setup_logging(level="error", fmt="console", stream=sys.stderr)  # the in-process daemons' own logs
+    from tests.conftest import production_priority
+
+    production_priority()  # the daemon's production Nice=-5, as in the test suite
     t0 = time.monotonic()
 
     def show(row: Row, r: Result) -> None:
@@ -141,6 +173,8 @@ def main() -> int:
     if not args.no_write and not args.only:
         os.makedirs(os.path.dirname(DOC), exist_ok=True)
         text = render(results, wall, existing_section(SOAK_START, SOAK_END), existing_section(NOTES_START, NOTES_END))
+        px4_table = existing_section("<!-- px4matrix:start -->", "<!-- px4matrix:end -->")  # bench/fault_matrix_px4.py's
+        text = text.rstrip() + "\n\n" + px4_table + "\n" if px4_table else text
         with open(DOC, "w") as f:  # read the kept sections first: opening for writing truncates
             f.write(text)
         print(f"wrote {DOC}", file=sys.stderr)

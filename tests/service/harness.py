@@ -13,6 +13,7 @@ import contextlib
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -76,11 +77,16 @@ class Harness:
         return await asyncio.to_thread(self.sim.control.inject, fault, **kw)
 
     async def until_state(self, pred: Callable[[App], bool], sim_timeout_s: float) -> None:
-        """Wait (bounded in sim time) until ``pred(app)``."""
+        """Wait until ``pred(app)``: bounded in sim time (a busy host does not fail it), with a
+        wall-clock backstop of 3x + 20 s like ``SimClient.wait_for`` (a sim whose clock stopped
+        must not hang the test)."""
         t0 = (await self.truth())["t_s"]
+        wall_end = time.monotonic() + 3.0 * sim_timeout_s + 20.0
         while not pred(self.app):
             tr = await self.truth()
-            assert tr["t_s"] - t0 < sim_timeout_s, f"daemon condition not met in {sim_timeout_s} s sim; state={self.app.sv.as_dict()} truth mode={tr['mode']}"
+            assert tr["t_s"] - t0 < sim_timeout_s and time.monotonic() < wall_end, (
+                f"daemon condition not met in {sim_timeout_s} s sim (sim clock {tr['t_s'] - t0:.2f} s on); "
+                f"state={self.app.sv.as_dict()} truth mode={tr['mode']}")
             await asyncio.sleep(0.05)
 
     async def takeoff(self, alt_m: float = 2.0) -> dict[str, Any]:
@@ -116,8 +122,7 @@ async def daemon_with_sim(config: str = "", params: dict[str, float] | None = No
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 10.0)
         await asyncio.to_thread(sim.close)
-        with contextlib.suppress(OSError):
-            os.rmdir(tmp)
+        shutil.rmtree(tmp, ignore_errors=True)  # the socket, if the app did not get to remove it
 
 
 # ---- subprocess daemon -------------------------------------------------------------------------
@@ -185,6 +190,9 @@ class DaemonProc:
 
 @contextlib.contextmanager
 def daemon_process(sim: SimHandle, config: str = "", tmp: str | None = None, env_extra: dict[str, str] | None = None) -> Any:
+    """``offboardd run`` as a process; its config, socket and log go in ``tmp`` (the caller's,
+    left as it is) or in a temp dir of its own, removed on the way out."""
+    own = tmp is None
     tmp = tmp or tempfile.mkdtemp(prefix="offboardd-test-")
     cfg_path = os.path.join(tmp, "offboardd.yaml")
     with open(cfg_path, "w") as f:
@@ -202,3 +210,5 @@ def daemon_process(sim: SimHandle, config: str = "", tmp: str | None = None, env
         yield d
     finally:
         d.kill()
+        if own:
+            shutil.rmtree(tmp, ignore_errors=True)
