@@ -19,6 +19,7 @@ Start it with ``start_simtap()`` (same handle as daemon.sim.testing.start_sim).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -185,6 +186,8 @@ def start_simtap(model: str = "sihsim_quadx", seed: int = 0, params: Mapping[str
         return T.SimHandle(proc, info, stderr_path)
     except BaseException:
         T._kill_group(proc)
+        with contextlib.suppress(OSError):
+            os.unlink(stderr_path)
         raise
 
 

@@ -32,12 +32,21 @@ REPO = Path(__file__).resolve().parents[2]
 
 # The daemon's config for the SIH quadrotor: its profile, a JSON log at info (the tests read
 # its events), a flight log. ``connection.url`` is set per run (PX4's port, or the relay's).
+# loop_stall_s 0.6 (shipped 0.25) and position/attitude_stale_s 0.5 (shipped 0.3): on the shared
+# 2-core test host (load averages of 10-29 seen while several PX4 tiers ran) a Python process is
+# now and then descheduled for 0.3-0.5 s, and the daemon is right to fail safe on that, but it is
+# the host, not the fault under test. Both stay below PX4's own 1 s offboard loss, so each still
+# hands over first. Rows about these bounds set their own (the loop-stall row: 0.4 s).
 BASE_CONFIG = """\
 connection:
   url: {url}
 control:
   rate_hz: 50
   profile: sitl_sih_quadx
+failsafe:
+  loop_stall_s: 0.6
+  position_stale_s: 0.5
+  attitude_stale_s: 0.5
 log:
   level: info
   format: json
@@ -125,7 +134,9 @@ class DaemonRun:
                 data = f.read()
         except OSError:
             return ""
-        return f"--- daemon log {self.log_path} (tail) ---\n" + data[-nbytes:].decode(errors="replace")
+        # MAVSDK's "Sending message failed" (sends before PX4's address is known) floods the tail
+        lines = [ln for ln in data.decode(errors="replace").splitlines() if "Sending message failed" not in ln]
+        return f"--- daemon log {self.log_path} (tail) ---\n" + "\n".join(lines)[-nbytes:]
 
     def flight_logs(self) -> list[Path]:
         return sorted(Path(self.flight_log_dir).glob("*"))

@@ -14,6 +14,7 @@ import asyncio
 import dataclasses
 import datetime as _dt
 import math
+import os
 import signal
 import time
 from dataclasses import dataclass, replace
@@ -54,6 +55,8 @@ CENTRE = Sticks(0.0, 0.0, 0.0, 0.5)
 LAND_IDLE_THRUST = 0.0  # the end of our land, from ground contact (see _tick)
 ARM_TEXT_WAIT_S = 0.3  # after a refused arm, how long PX4's reason may still take to arrive
 STREAM_BEFORE_START_S = 1.0  # PX4 wants the setpoint stream for about a second before OFFBOARD
+IDLE_TICK_HZ = 10.0  # not commanding: status, link and fallback checks; the vehicle flies itself
+STANDBY_AFTER_S = 2.0  # not commanding this long -> standby stream rates (a quick re-engage keeps them)
 JUMP_CHECK_MAX_DT_S = 0.5  # beyond this gap between samples the velocity no longer predicts the position
 
 
@@ -71,6 +74,35 @@ def unexplained_jump_m(prev: tm.Odometry, od: tm.Odometry) -> float:
     v0, v1 = np.asarray(prev.vel_ned, dtype=float).tolist(), np.asarray(od.vel_ned, dtype=float).tolist()
     miss = [b - a - 0.5 * (va + vb) * dt for a, b, va, vb in zip(p0, p1, v0, v1)]
     return math.sqrt(sum(m * m for m in miss)) if all(math.isfinite(m) for m in miss) else 0.0
+
+
+def standby_position_hz(cfg: Config) -> float:
+    """The standby position rate: the configured one, but at least 2.5 samples per stale bound
+    (an engage is refused, and an engaging vehicle fails safe, on a sample older than the bound),
+    and never above the control rate. 0: no standby rates."""
+    hz = cfg.connection.standby_position_hz
+    if hz <= 0:
+        return 0.0
+    f = cfg.failsafe
+    return min(cfg.control.rate_hz, max(hz, 2.5 / min(f.position_stale_s, f.attitude_stale_s)))
+
+
+# A fault hook for the systemd tests (tests/systemd/test_real_flight.py): with this variable set
+# to N seconds, SIGUSR2 blocks the event loop for N s, as a hung call in the loop would (the
+# watchdog thread, MAVSDK's threads and systemd's watchdog see a real hang). Unset (always, on a
+# vehicle) there is no handler and nothing changes.
+TEST_HANG_ENV = "OFFBOARDD_TEST_HANG_S"
+TEST_HANG_MAX_S = 600.0
+
+
+def hang_hook_seconds(env: dict[str, str] | os._Environ[str]) -> float | None:
+    """$OFFBOARDD_TEST_HANG_S as seconds in (0, 600], else None (unset or not a valid number)."""
+    raw = env.get(TEST_HANG_ENV, "")
+    try:
+        s = float(raw)
+    except ValueError:
+        return None
+    return s if 0.0 < s <= TEST_HANG_MAX_S else None
 
 
 def arm_refusal_reason(result: str, px4_words: list[str]) -> str:
@@ -132,6 +164,7 @@ class App:
         self.sv = S.Supervisor(limits=limits_from_config(cfg))
         self.vehicle = Vehicle(LinkConfig(url=cfg.connection.url, rate_hz=cfg.control.rate_hz,
                                           unused_streams_off=cfg.connection.unused_streams_off,
+                                          standby_position_hz=standby_position_hz(cfg),
                                           system_timeout_s=cfg.connection.system_timeout_s,
                                           retry_backoff_max_s=cfg.connection.retry_backoff_max_s,
                                           command_timeout_s=cfg.connection.command_timeout_s))
@@ -158,9 +191,17 @@ class App:
         self._stop = asyncio.Event()
         self._server: Any = None
         self._ready_sent = False
+        self._reload_task: asyncio.Task | None = None
+        self._reloads_asked = 0
+        self.reloads_done = 0  # SIGHUPs handled (applied or rejected)
         self._last_wd_notify = 0.0
         self._last_status_text = ""
         self._last_tick_mono = time.monotonic()
+        self._timer: DeadlineTimer | None = None
+        self._waiting_sample = False  # the control task sleeps and wants a wake-up on a new sample
+        self._seen_count = 0  # ODOMETRY count the last tick saw
+        self._idle_since = time.monotonic()  # not commanding since
+        self._law_waits_since = math.nan  # commanding, law held until control-rate samples flow
         self.param_warnings: list[dict[str, Any]] = []
         self.rc_map = rc_map_from_config(cfg, {})
         self.exit_code = 0
@@ -184,6 +225,10 @@ class App:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self.request_stop, sig.name)
         loop.add_signal_handler(signal.SIGHUP, self.reload)
+        hang_s = hang_hook_seconds(os.environ if self.env is None else self.env)
+        if hang_s is not None:
+            loop.add_signal_handler(signal.SIGUSR2, self._test_hang, hang_s)
+            log.warning("test_hang_armed", signal="SIGUSR2", seconds=hang_s, why=f"${TEST_HANG_ENV} is set (a test hook)")
         from daemon.service.socket_server import IDLE_TIMEOUT_S, serve
 
         # socket.idle_timeout_s is not a config key (yet): the constant unless CONFIG adds one
@@ -199,6 +244,11 @@ class App:
         finally:
             await self._shutdown(ctl)
         return self.exit_code
+
+    def _test_hang(self, seconds: float) -> None:
+        # deliberately blocks the event loop: the control loop, the socket and sd_notify stop
+        log.error("test_hang", seconds=seconds)
+        time.sleep(seconds)
 
     def request_stop(self, why: str = "stop") -> None:
         log.info("stop_requested", signal=why, state=self.sv.state.value)
@@ -275,28 +325,86 @@ class App:
     async def _control_loop(self) -> None:
         self.clock = self._new_clock()
         timer = DeadlineTimer()
-        log.info("loop_timer", precise=timer.precise, phase_lock=self.clock.lock, rate_hz=self.cfg.control.rate_hz)
+        self._timer = timer
+        loop = asyncio.get_running_loop()
+        vehicle = self.vehicle
+
+        def on_sample() -> None:  # MAVSDK's callback thread, after the sample is stored
+            if self._waiting_sample:
+                loop.call_soon_threadsafe(timer.wake)
+
+        vehicle.on_sample = on_sample
+        log.info("loop_timer", precise=timer.precise, phase_lock=self.clock.lock, rate_hz=self.cfg.control.rate_hz,
+                 sample_triggered=self.clock.sample_triggered)
+        idle_deadline = time.monotonic()
+        was_commanding = False
         try:
             while True:
-                await timer.sleep_until(self.clock.deadline)
-                self._tick_once()
+                if self.sv.commanding and not was_commanding:
+                    # from idle ticks to the control rate: deadlines from now, no old sample
+                    self.clock.restart(time.monotonic(), vehicle.odom.count)
+                was_commanding = self.sv.commanding
+                if not self.sv.commanding:
+                    # Nobody flies: a slow tick keeps status, link and fallback checks going; an
+                    # engage (a socket command, on this loop) wakes it at once.
+                    idle_deadline = max(idle_deadline + 1.0 / IDLE_TICK_HZ, time.monotonic() - 1.0 / IDLE_TICK_HZ)
+                    await timer.sleep_until(idle_deadline)
+                    self._tick_once(time.monotonic(), "idle")
+                    continue
+                clock = self.clock
+                if not clock.sample_triggered:
+                    await timer.sleep_until(clock.deadline)
+                    now = time.monotonic()
+                    clock.woke(now)
+                    self._tick_once(now, "deadline")
+                    continue
+                # Sample-triggered: the order (flag, then count; the vehicle stores, then reads the
+                # flag) means a sample is never left unseen until the deadline.
+                self._waiting_sample = True
+                if vehicle.odom.count == clock.seen_count:
+                    await timer.sleep_until(clock.deadline)
+                self._waiting_sample = False
+                now = time.monotonic()
+                kind = clock.poll(now, vehicle.odom.count, vehicle.odom.get()[1])
+                if kind is not None:
+                    self._tick_once(now, kind)
         finally:
+            vehicle.on_sample = None
+            self._timer = None
             timer.close()
 
     def _new_clock(self) -> LoopClock:
-        return LoopClock(self.cfg.control.rate_hz, time.monotonic(), lock=self.cfg.control.phase_lock, arrivals=self.vehicle.odom_arrivals)
+        return LoopClock(self.cfg.control.rate_hz, time.monotonic(), lock=self.cfg.control.phase_lock, arrivals=self.vehicle.odom_arrivals,
+                         sample_triggered=self.cfg.control.sample_triggered)
 
-    def _tick_once(self) -> None:
-        now = time.monotonic()
-        self.clock.woke(now)
+    def _tick_once(self, now: float, kind: str = "deadline") -> None:
+        """One tick at ``now``; kind: "sample" / "deadline" (commanding, the clock already recorded
+        it) or "idle" (not commanding, off the clock's figures)."""
         try:
             self._tick(now)
         except Exception as e:  # a bug must not leave the vehicle flying a stale setpoint
             log.exception("tick_failed", error=repr(e))
             self._apply(S.step(self.sv, S.ControllerFault("tick_exception", repr(e)), now), now)
-        self.clock.compute_s.append(time.monotonic() - now)
+        if kind != "idle":
+            self.clock.compute_s.append(time.monotonic() - now)
+
+    def _law_ready(self, now: float) -> bool:
+        """Commanding, and the samples come at the control rate (an engage from standby raised them:
+        until they flow the law is held, so its first tick has fresh samples and a true dt)."""
+        if self.vehicle.fast_ready(now):
+            if not math.isnan(self._law_waits_since):
+                log.info("stream_rates_raised", after_s=round(now - self._law_waits_since, 3),
+                         first_fast_sample_after_s=round(self.vehicle.fast_up_s, 3) if math.isfinite(self.vehicle.fast_up_s) else None,
+                         timed_out=not self.vehicle.fast_ready_mono <= now)
+                self._law_waits_since = math.nan
+            return True
+        if math.isnan(self._law_waits_since):
+            self._law_waits_since = now
+        return False
 
     def _tick(self, now: float) -> None:
+        if not self.sv.commanding and self.vehicle.fast and now - self._idle_since > STANDBY_AFTER_S:
+            self.vehicle.set_fast(False)  # nobody flies: standby stream rates
         gap = now - self._last_tick_mono
         self._last_tick_mono = now
         self.watchdog.beat()
@@ -311,7 +419,7 @@ class App:
         self.last_state = state
         out: ControlOutput | None = None
         finite = True
-        if self.sv.commanding and state is not None:
+        if self.sv.commanding and state is not None and self._law_ready(now):
             # The law runs once per new estimate, with dt between the estimates' own timestamps
             # (like PX4's mc_pos_control). A tick without a new sample re-sends the last output:
             # running the law on the same sample and then on the next one with a ~2 ms dt would
@@ -547,6 +655,16 @@ class App:
                 self._spawn(self._do_fallback(a.kind, a.reason), f"fallback-{a.kind}")
             elif isinstance(a, S.Notify):
                 self.notify_gcs(a.severity, a.text, now)
+        if self.sv.commanding != was_commanding:
+            if self.sv.commanding:  # control-rate samples from now; the watchdog watches again
+                self.vehicle.set_fast(True)
+                self._commanding_flag = True
+                self.watchdog.beat()
+                self.watchdog.wake()
+                if self._timer is not None:
+                    self._timer.wake()  # end the idle tick's sleep
+            else:
+                self._idle_since = now
         if rec is not None and self.sv.commanding != was_commanding:
             if self.sv.commanding:  # a flight for us begins: one log file per engagement
                 rec.start_flight(self.controller.params, {"profile": self.profile, "url": self.cfg.connection.url,
@@ -607,10 +725,14 @@ class App:
         # Setpoints must be streaming first: MAVSDK refuses start() without one, and PX4 wants
         # the stream for about a second. Counted from this engage's own setpoints: a stop()
         # from an earlier fallback may have ended the stream after our flag last said so.
-        t0, n0 = time.monotonic(), self.vehicle.setpoints_sent
+        # The second counts from this engage's first setpoint: the law may wait for the
+        # control-rate samples first (an engage from standby raises the stream rates).
+        n0, t_first = self.vehicle.setpoints_sent, math.inf
         while self.sv.state == S.State.ENGAGING:
-            if self.vehicle.setpoints_sent > n0 and time.monotonic() - t0 >= STREAM_BEFORE_START_S:
-                break
+            if self.vehicle.setpoints_sent > n0:
+                t_first = min(t_first, time.monotonic())
+                if time.monotonic() - t_first >= STREAM_BEFORE_START_S:
+                    break
             await asyncio.sleep(0.02)
         ev: S.Event | None = None
         for attempt in range(3):
@@ -682,26 +804,45 @@ class App:
 
     # ------------------------------------------------------------------ reload
     def reload(self) -> None:
-        """SIGHUP: re-read the config, validated first; applied between ticks without a bump."""
+        """SIGHUP: re-read the config, validated first; applied between ticks without a bump.
+
+        The file is read and parsed in a worker thread: the YAML parse takes 0.1-0.3 s on a busy
+        computer, and on the event loop that stalled the control loop past failsafe.loop_stall_s
+        (a real systemd showed `systemctl reload` in flight ending in a loop_stalled Hold). A
+        SIGHUP during a reload reads the file once more afterwards."""
         sdnotify.reloading(env=self.env)
-        path = self.config_path
-        try:
-            new = load_config(path).with_overrides(**self.overrides)
-            # the file's profile if the file changed it, else the one flown now (a `profile`
-            # command may have switched it) if it still exists
-            profile = new.control.profile if (new.control.profile != self.cfg.control.profile or self.profile not in new.profiles) else self.profile
-            params = new.params(profile)
-        except (ConfigError, KeyError) as e:
-            log.error("reload_rejected", file=path, error=str(e), kept=self.cfg.source)
-            sdnotify.ready(self.sv.state.value, env=self.env)
-            return
+        self._reloads_asked += 1
+        if self._reload_task is None or self._reload_task.done():
+            self._reload_task = self._spawn(self._reload(), "reload")
+
+    async def _reload(self) -> None:
+        loop = asyncio.get_running_loop()
+        while self.reloads_done < self._reloads_asked:
+            asked = self._reloads_asked
+            path = self.config_path
+            try:
+                loaded = await loop.run_in_executor(None, load_config, path)
+                self._apply_config(loaded, path)
+            except (ConfigError, KeyError) as e:
+                log.error("reload_rejected", file=path, error=str(e), kept=self.cfg.source)
+            self.reloads_done = asked
+        sdnotify.ready(self.sv.state.value, env=self.env)
+
+    def _apply_config(self, loaded: Config, path: str | None) -> None:
+        """On the loop, between ticks. Raises ConfigError/KeyError before changing anything."""
+        new = loaded.with_overrides(**self.overrides)
+        # the file's profile if the file changed it, else the one flown now (a `profile`
+        # command may have switched it) if it still exists
+        profile = new.control.profile if (new.control.profile != self.cfg.control.profile or self.profile not in new.profiles) else self.profile
+        params = new.params(profile)
         changed = [s for s in ("connection", "socket") if getattr(new, s) != getattr(self.cfg, s)]
         if changed:
             log.warning("reload_needs_restart", sections=changed)
         if new.control.rate_hz != self.cfg.control.rate_hz:
             self.clock.set_rate(new.control.rate_hz, time.monotonic())
             self.vehicle.set_rate(new.control.rate_hz)
-        self.clock.lock = new.control.phase_lock
+        self.clock.sample_triggered = new.control.sample_triggered
+        self.clock.lock = new.control.phase_lock and not new.control.sample_triggered
         self.profile = profile
         self.controller.set_params(params)
         if self.recorder is not None:
@@ -711,7 +852,6 @@ class App:
         self.watchdog.stall_s = new.failsafe.loop_stall_s
         self.rc_map = rc_map_from_config(new, self.vehicle.params)
         log.info("reloaded", file=path, profile=self.profile)
-        sdnotify.ready(self.sv.state.value, env=self.env)
 
     # ------------------------------------------------------------------ commands
     def status(self) -> dict[str, Any]:
@@ -750,7 +890,9 @@ class App:
             },
             "profile": self.profile,
             "hover_thrust": out.hover_thrust if out is not None else None,
-            "loop": {**self.clock.figures(), "watchdog_trips": self.watchdog.trips, "setpoints_sent": self.vehicle.setpoints_sent, "law_runs": self.computed},
+            "loop": {**self.clock.figures(), "watchdog_trips": self.watchdog.trips, "setpoints_sent": self.vehicle.setpoints_sent, "law_runs": self.computed,
+                     "streams": "flying" if self.vehicle.fast else "standby",
+                     "rates_up_ms": self.vehicle.fast_up_s * 1e3 if math.isfinite(self.vehicle.fast_up_s) else None},
             "vehicle_warnings": self.param_warnings,
             "config": self.cfg.source,
         }
