@@ -216,7 +216,6 @@ class App:
         self._gcs_budget = N.Budget()
         self._ground = GroundContactState()  # the daemon's land: PX4's ground-contact stage
         self._ground_t = -math.inf  # law output time the stage was last stepped on
-        self._disarm_asked = False  # this landing's disarm sent (once PX4 says on the ground)
 
     # ------------------------------------------------------------------ lifecycle
     async def run(self) -> int:
@@ -473,13 +472,8 @@ class App:
         output): from then on idle thrust until the vehicle disarms or the task changes."""
         src = self.source
         if src is None or src.kind != "land" or self.sv.mode != Mode.AUTO or state is None:
-            self._ground, self._ground_t, self._disarm_asked = GroundContactState(), -math.inf, False
+            self._ground, self._ground_t = GroundContactState(), -math.inf
             return False
-        snap = self.last_snap
-        if self._ground.contact and not self._disarm_asked and snap is not None and snap.armed and snap.landed_state == "ON_GROUND":
-            # PX4's land detector says landed: disarm now rather than after COM_DISARM_LAND
-            self._disarm_asked = True
-            self._spawn(self._do_land_disarm(), "land-disarm")
         if out is self._out_fresh and self._law_mono == self._ground_t:
             return self._ground.contact
         p = self.controller.params
@@ -755,13 +749,6 @@ class App:
         if not ev.ok:
             log.warning("offboard_start_failed", result=ev.error)
         self._apply(S.step(self.sv, ev, time.monotonic()), time.monotonic())
-
-    async def _do_land_disarm(self) -> None:
-        try:
-            await self.vehicle.disarm()
-            log.info("land_disarm", result="ok")
-        except CommandError as e:  # PX4 disarms by itself COM_DISARM_LAND later anyway
-            log.warning("land_disarm", result=e.result)
 
     async def _do_fallback(self, kind: str, reason: str) -> None:
         t0 = time.monotonic()

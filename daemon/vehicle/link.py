@@ -745,11 +745,6 @@ class Vehicle:
             raise CommandError("action.arm", f"REFUSED_IN_{mode}")
         await self._command("action.arm", lambda cb: self._act.arm_async(cb), urgent=False)  # type: ignore[union-attr]
 
-    async def disarm(self) -> None:
-        """A normal disarm (PX4 refuses it unless its land detector says landed); never
-        ``arm_force`` / a forced disarm (that is a kill)."""
-        await self._command("action.disarm", lambda cb: self._act.disarm_async(cb), urgent=False)  # type: ignore[union-attr]
-
     async def set_mode(self, name: str) -> None:
         """DO_SET_MODE to a PX4 mode by MAVSDK name (e.g. "POSCTL", "HOLD")."""
         if name not in MODE_IDS or self._md is None:
