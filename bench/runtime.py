@@ -324,15 +324,22 @@ def px4_flying(px4: Any, v: Any, rate: float, seconds: float, baseline: bool, ai
     with B.daemon_proc(v, px4_daemon_config(rate, baseline), record=recpath) as d:
         d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 90.0)
         time.sleep(2.0)
-        t_req = time.monotonic()
         if not airborne:
             px4.truth.set_reference()
-            rep = d.ctl("takeoff", alt_m=PX4_TAKEOFF_ALT_M)
+        for attempt in range(4):
+            # on this loaded host an arm can take 2 s and the engage's 3 s bound then runs out
+            # (engage_timeout): ask again, and count the attempts
+            t_req = time.monotonic()
+            rep = d.ctl("takeoff", alt_m=PX4_TAKEOFF_ALT_M) if not airborne else d.ctl("engage", mode="OFFBOARD")
+            if not rep.get("ok"):
+                raise RuntimeError(f"engage refused: {rep}")
+            st = d.wait_ready(lambda s: s["state"] in ("engaged", "standby", "failsafe", "released") and s["state"] != "engaging", 90.0)
+            if st["state"] == "engaged":
+                break
+            time.sleep(3.0)
         else:
-            rep = d.ctl("engage", mode="OFFBOARD")
-        if not rep.get("ok"):
-            raise RuntimeError(f"engage refused: {rep}")
-        d.wait_ready(lambda s: s["state"] == "engaged", 90.0)
+            raise RuntimeError(f"no engage in 4 attempts: {st}")
+        out["engage_attempts"] = attempt + 1
         out["engage_poll_s"] = time.monotonic() - t_req  # status polled at 10 Hz: coarse
         if not airborne:
             px4.truth.wait_for(lambda t: t.pos_ned[2] < -(PX4_TAKEOFF_ALT_M - 0.4) and abs(t.vel_ned[2]) < 0.2, 60.0, "takeoff")
@@ -597,8 +604,26 @@ def main() -> int:
     ap.add_argument("--baseline", action="store_true",
                     help="also run each rate with control.phase_lock and connection.unused_streams_off false, side by side")
     ap.add_argument("--write-docs", action="store_true", help="replace the runtime section of docs/BENCHMARKS.md")
+    ap.add_argument("--summarise", metavar="FILE", help="measure nothing: print the summary lines from the 'run vehicle=...' lines of this script's saved output")
     ap.add_argument("--from-output", metavar="FILE", help="measure nothing: rewrite the docs section from this script's saved output")
     args = ap.parse_args()
+    if args.summarise:
+        runs: dict[tuple[str, int], dict[tuple[float, str, str], dict[str, float]]] = {}
+        for line in open(args.summarise):
+            if not line.startswith("run vehicle="):
+                continue
+            kv = dict(x.split("=", 1) for x in line.split()[1:] if "=" in x)
+            figs = {}
+            for k, v in kv.items():
+                try:
+                    figs[k] = float(v)
+                except ValueError:
+                    pass
+            runs.setdefault((kv["vehicle"], int(kv["repeat"])), {})[(float(kv["rate"]), kv["phase"], kv["who"])] = figs
+        for veh in sorted({v for v, _ in runs}):
+            for line in summarise([r for (v, _), r in sorted(runs.items()) if v == veh], veh):
+                print(line)
+        return 0
     if args.from_output:
         per, soaked, cmd, args.started = parse_output(open(args.from_output).read())
         B.write_section("runtime", docs_section(args, per, soaked, cmd or "(from saved output)"))

@@ -297,7 +297,8 @@ class App:
                     # engage (a socket command, on this loop) wakes it at once.
                     idle_deadline = max(idle_deadline + 1.0 / IDLE_TICK_HZ, time.monotonic() - 1.0 / IDLE_TICK_HZ)
                     await timer.sleep_until(idle_deadline)
-                    self._tick_once(time.monotonic(), "idle")
+                    if not self.sv.commanding:  # else an engage woke us: on to the control rate
+                        self._tick_once(time.monotonic(), "idle")
                     continue
                 clock = self.clock
                 if not clock.sample_triggered:
