@@ -422,12 +422,17 @@ def summarise(runs: list[dict[tuple[float, str, str], dict[str, float]]], vehicl
                   if (r, ph, "daemon") in run and (r, ph, "floor") in run and run[(r, ph, "floor")]["cpu_pct"] > 0]
         fig = {"cpu_pct": med([x["cpu_pct"] for x in d]), "floor_pct": med([x["cpu_pct"] for x in fl]), "ratio": med(ratios)}
         if ph == "flying":
-            for k in ("e2e_p50_ms", "e2e_p99_ms", "state_age_p99_ms", "wake_p99_ms", "jitter_p99_ms", "rate_hz", "ticks_per_s",
+            fig["cpu_ms_per_law_run"] = med([10.0 * x["cpu_pct"] / x["rate_hz"] for x in d if x.get("rate_hz", 0) > 0])
+            for k in ("e2e_p50_ms", "e2e_p99_ms", "state_age_p50_ms", "state_age_p99_ms", "wake_p99_ms", "jitter_p99_ms", "rate_hz", "ticks_per_s",
                       "deadline_ticks_per_s", "overruns", "law_dt_p50_ms", "law_dt_p99_ms", "rates_up_ms", "law_held_s", "engage_s"):
                 fig[k] = med([x.get(k, math.nan) for x in d])
         if bl:
             fig["baseline_pct"] = med([x["cpu_pct"] for x in bl])
             if ph == "flying":
+                fig["baseline_cpu_ms_per_law_run"] = med([10.0 * x["cpu_pct"] / x["rate_hz"] for x in bl if x.get("rate_hz", 0) > 0])
+                fig["baseline_rate_hz"] = med([x.get("rate_hz", math.nan) for x in bl])
+                fig["baseline_e2e_p50_ms"] = med([x.get("e2e_p50_ms", math.nan) for x in bl])
+                fig["baseline_state_age_p50_ms"] = med([x.get("state_age_p50_ms", math.nan) for x in bl])
                 fig["baseline_e2e_p99_ms"] = med([x.get("e2e_p99_ms", math.nan) for x in bl])
                 fig["baseline_state_age_p99_ms"] = med([x.get("state_age_p99_ms", math.nan) for x in bl])
         fig["cpu_runs"] = "/".join(B.fmt(x["cpu_pct"], 2) for x in d)
