@@ -156,3 +156,33 @@ def test_malformed_inputs_never_raise_and_output_stays_finite(pos, vel, q, yaw, 
         out = c.update(s, inp, dt)
         assert np.all(np.isfinite(out.q_ned_frd)) and math.isfinite(out.thrust)
         assert abs(np.linalg.norm(out.q_ned_frd) - 1.0) < 1e-9 and out.thrust_ned[2] <= 0.0
+
+
+# ---- anti-windup as a property: whatever the gains, hover thrust, state and history, a vertical
+# velocity error that saturates the thrust never moves the vertical integrator (into that side)
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    hover=st.floats(0.2, 0.8), gp=st.floats(1.0, 8.0), gi=st.floats(0.2, 3.0), gd=st.floats(0.0, 0.5),
+    warmup=st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)), min_size=0, max_size=30),
+    demand=st.lists(st.tuples(st.floats(-3.0, 3.0), st.floats(60.0, 200.0), st.booleans()), min_size=1, max_size=40),
+    dt=st.floats(0.004, 0.04),
+)
+def test_vertical_integrator_never_winds_into_saturation(hover, gp, gi, gd, warmup, demand, dt):
+    from daemon.control.position_control import PositionControl
+
+    p = ControlParams()
+    gains = ((p.xy_vel_p_acc, p.xy_vel_p_acc, gp), (p.xy_vel_i_acc, p.xy_vel_i_acc, gi), (p.xy_vel_d_acc, p.xy_vel_d_acc, gd))
+    pc = PositionControl(hover)
+    nan3 = (math.nan, math.nan, math.nan)
+
+    def step(vz_sp, vz):
+        return pc.velocity_control((0.0, 0.0, vz_sp), (0.0, 0.0, vz), (0.0, 0.0, 0.0), nan3, dt, *gains,
+                                   p.tilt_max_air_rad, p.thr_min, p.thr_max, p.thr_xy_marg, True)
+
+    for vz_sp, vz in warmup:  # an ordinary history: some integral built up
+        step(vz_sp, vz)
+    for vz, err, climb in demand:  # then errors of 60-200 m/s: far beyond what thrust can give (any gains, hover)
+        before = pc.vel_int[2]
+        res = step(vz - err if climb else vz + err, vz)
+        assert res.saturated_z
+        assert pc.vel_int[2] == before, (climb, before, pc.vel_int[2])
