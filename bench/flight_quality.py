@@ -1,7 +1,17 @@
 """Flight quality: offboardd vs the vehicle's own position controller, same trajectories, same run.
 
-    /work/venv/bin/python bench/flight_quality.py --quick [--write-docs]     (~10 min)
-    /work/venv/bin/python bench/flight_quality.py [--models sihsim_quadx,x500] [--seeds 0,1,2] [--write-docs]
+    .venv/bin/python bench/flight_quality.py --quick [--write-docs]     (~10 min)
+    .venv/bin/python bench/flight_quality.py [--models sihsim_quadx,x500] [--seeds 0,1,2] [--tolerant] [--write-docs]
+    .venv/bin/python bench/flight_quality.py --vehicle px4 [--runs 3] [--parallel 2] [--raw DIR] [--write-docs]
+    .venv/bin/python bench/flight_quality.py --vehicle px4 --from-raw DIR --write-docs     (figures again, no flying)
+
+``--vehicle px4``: the same programme on real PX4 SITL (SIH quadrotor, ../shared/px4-sitl/, started
+through daemon/px4sitl on locked free instances, at most two at once): offboardd (``offboardd run``,
+profile sitl_sih_quadx, ``follow`` at 50 Hz) against PX4's own mc_pos_control (bench/fq_px4.py: the
+same trajectory as SET_POSITION_TARGET_LOCAL_NED), interleaved runs, medians and [min..max], SIH
+ground truth on PX4's clock and each controller's own estimate; no wind (SIH has no wind model);
+payload via SIH_MASS; failsafe = the commanding program stops (daemon: follow TTL -> Hold; PX4:
+COM_OF_LOSS_T -> Hold). Sections flight_quality_px4 in docs/BENCHMARKS.md, docs/bench/px4_*.png.
 
 For each model (daemon profile: sihsim_quadx -> sim, x500 -> sim_x500) and seed, two fresh
 simulated vehicles (bench/simtap.py: ``offboardd sim`` plus a payload hook) fly the same
@@ -827,7 +837,8 @@ def main_px4(args: argparse.Namespace) -> int:
     figs: list[str] = []
     if args.write_docs and first:
         figs = plot_px4(first)
-        cmd = (".venv/bin/python bench/flight_quality.py " + " ".join(sys.argv[1:])).strip()
+        argv = ["DIR" if i > 0 and sys.argv[i - 1] in ("--raw", "--from-raw") else a for i, a in enumerate(sys.argv) if i > 0]
+        cmd = (".venv/bin/python bench/flight_quality.py " + " ".join(argv)).strip()
         B.write_section(args.section, px4_docs_section(per, cmd, loads, figs, runs))
     final: dict[str, Any] = {}
     for key in ("circle_h_rms_m", "eight_h_rms_m", "hover_h_rms_m", "step_h_overshoot_pct", "step_h_rise_s", "payload_dip_m"):

@@ -60,7 +60,7 @@ def pct(x: float) -> str:
 
 
 def section(sim: dict, px4: dict, cmd: str) -> tuple[str, dict[str, float]]:
-    lines = ["## Flight responses (bench/fq_sim_vs_px4.py)", "", f"Command: `{cmd}`", "", B.machine_md(), "",
+    lines = ["## Flight response (bench/fq_sim_vs_px4.py; issue 13)", "", f"Command: `{cmd}`", "", B.machine_md(), "",
              "The flight-quality programme (bench/flight_quality.py) flown by both controllers on our simulator "
              "(sihsim_quadx, seeds 0-2, `--tolerant` so the daemon's watchdogs are the PX4 run's) and on real PX4 SITL "
              "(3 runs): medians; residual = sim / PX4 - 1 (goal: within +/-15 %). offboardd = our law; px4 = the vehicle's own "
@@ -100,7 +100,7 @@ def main() -> int:
     px4 = load(os.path.join(args.px4_raw, "px4_r*_*.json"))
     if not sim["offboardd"] or not px4["offboardd"]:
         ap.error("no runs found in --sim-raw or --px4-raw")
-    cmd = ".venv/bin/python bench/fq_sim_vs_px4.py " + " ".join(sys.argv[1:])
+    cmd = ".venv/bin/python bench/fq_sim_vs_px4.py --sim-raw SIM_DIR --px4-raw PX4_DIR"
     body, out = section(sim, px4, cmd)
     print(body)
     if args.write_docs:
