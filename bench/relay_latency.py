@@ -152,6 +152,12 @@ def main() -> int:
             "the p99 of both paths (the direct path's p99 shows it).",
             "",
             "```", *lines, "```",
+            "",
+            (f"Target (< 1 ms added at p99 when idle): met, {r99 - d99:.0f} us." if r99 - d99 < 1000.0 else
+             f"Target (< 1 ms added at p99 when idle): NOT demonstrated on this host: {(r99 - d99) / 1000:.1f} ms added "
+             f"at p99 with the load average at {load[0]:.1f} on 2 cores, where the direct path's own p99 is "
+             f"{d99 / 1000:.1f} ms; the relay's median work is {statistics.median(work):.0f} us and its median added "
+             f"latency {r50 - d50:.0f} us. Rerun on a quiet host."),
         ])
         write_section("relay_latency", body)
     return 0
