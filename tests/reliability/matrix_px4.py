@@ -463,17 +463,19 @@ def row_geofence(ctx: Ctx) -> Result:
     cfg = f"failsafe:\n  geofence:\n    enabled: true\n    north_m: [-500.0, {fence_n}]\n"
     d, hover = fly(ctx, cfg)
     with px4.truth.record() as rec:
-        t0 = px4.truth.truth().t_s
         r = d.cli("velocity", "1", "0", "0", "--for", "8")
-        check(r.returncode == 0, f"ctl velocity: {r.stdout}{r.stderr}")
-        # t0 is before `offboardd ctl` starts (a Python process: seconds on a loaded host)
-        dt = reach_mode(px4, (HOLD,), t0, 25.0, rec)
+        check(r.returncode in (0, 1), f"ctl velocity: {r.stdout}{r.stderr}")  # 1: it may wait and report the failsafe
+        # from when the vehicle is moving north (the ctl process itself takes seconds on a loaded host)
+        moving = next((s for s in rec if s.vel_ned[0] > 0.5), None)
+        if moving is None:
+            moving = px4.truth.wait_for(lambda t: t.vel_ned[0] > 0.5 or t.mode == HOLD, 10.0, "moving north")
+        dt = reach_mode(px4, (HOLD,), moving.t_s, 10.0, rec)
     stays(px4, HOLD, 2.0, "after the breach")
     reasons = failsafe_reasons(d)
     check("geofence_north" in reasons, f"failsafe reasons {reasons}")
     tr = px4.truth.truth()
     check(tr.pos_ned[0] < fence_n + 4.0, f"stopped {tr.pos_ned[0] - fence_n:.2f} m past the fence")
-    return Result(True, None, f"geofence_north -> Hold {dt:.2f} s after the velocity command (1 m/s, fence 3 m ahead); stopped "
+    return Result(True, None, f"geofence_north -> Hold {dt:.2f} s after it began to move north (1 m/s, fence 3 m ahead); stopped "
                   f"{tr.pos_ned[0] - fence_n:+.2f} m from the fence (truth)", reasons)
 
 
@@ -498,19 +500,26 @@ def row_arming_refused(ctx: Ctx) -> Result:
     n_ev = len(d.events())
     with px4.truth.record() as rec:
         r = d.cli("takeoff", "3")
-        d.wait_status(lambda s: s["state"] == "standby" and any(e.get("event") == "engage_failed" for e in d.events()[n_ev:]),
-                      15.0, "engage failed, back in standby")
+        # Either the daemon refuses up front (PX4 reports itself not armable: ctl exits non-zero with
+        # the reason) or it tries, PX4 refuses the arm and the daemon logs engage_failed.
+        if r.returncode == 0:
+            d.wait_status(lambda s: s["state"] == "standby" and any(e.get("event") == "engage_failed" for e in d.events()[n_ev:]),
+                          15.0, "engage failed, back in standby")
         px4.truth.sleep_sim(2.0)
     check(not any(s.armed for s in rec), "PX4 armed")
     check(all(s.mode == t_before.mode for s in rec), f"mode changed: {sorted({s.mode for s in rec})}")
     check(max(dist(s.pos_ned, t_before.pos_ned) for s in rec) < 0.2, "the vehicle moved")
     ev = [e for e in d.events()[n_ev:] if e.get("event") == "engage_failed"]
-    err = str(ev[-1].get("error"))
-    check("arm" in err.lower(), f"engage_failed without the arming refusal: {ev[-1]}")
+    if r.returncode == 0:
+        err = str(ev[-1].get("error"))
+        check("arm" in err.lower(), f"engage_failed without the arming refusal: {ev[-1]}")
+    else:
+        err = (r.stdout + r.stderr).strip()
+        check(bool(err) and r.returncode not in (64, 69), f"ctl takeoff rc {r.returncode} without a reason: {err!r}")
     st = alive(d)
     check(st["state"] == "standby", f"daemon {st['state']}")
-    return Result(True, None, f"refused: {err!r}; ctl rc {r.returncode}; PX4 disarmed in {t_before.mode}, unmoved; PX4 said: "
-                  f"{said.splitlines()[-1] if said else ''}", ("engage_failed",))
+    return Result(True, None, f"refused: {err[:160]!r}; ctl rc {r.returncode}; PX4 disarmed in {t_before.mode}, unmoved; PX4 said: "
+                  f"{said.splitlines()[-1] if said else ''}", ("engage_failed" if ev else "refused up front",))
 
 
 @dataclass(frozen=True)
