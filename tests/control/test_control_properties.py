@@ -186,3 +186,26 @@ def test_vertical_integrator_never_winds_into_saturation(hover, gp, gi, gd, warm
         res = step(vz - err if climb else vz + err, vz)
         assert res.saturated_z
         assert pc.vel_int[2] == before, (climb, before, pc.vel_int[2])
+
+
+# ---- horizontal tracking anti-windup as a property: a horizontal velocity error the tilt limit
+# cannot follow, held for 5 s, must not wind the integrator up towards it (free integration would
+# reach gi * error * 5 s, i.e. 30-600 m/s^2 here); the tracking keeps it under what the tilt limit
+# can use at all, g tan(tilt_max)
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(hover=st.floats(0.2, 0.8), gp=st.floats(0.5, 3.0), gi=st.floats(0.3, 2.0), gd=st.floats(0.0, 0.5),
+       dt=st.floats(0.004, 0.04), err=st.floats(20.0, 60.0), axis=st.sampled_from([0, 1]), sign=st.sampled_from([1.0, -1.0]))
+def test_horizontal_integrator_does_not_wind_up_against_the_tilt_limit(hover, gp, gi, gd, dt, err, axis, sign):
+    from daemon.control.control_math import G
+    from daemon.control.position_control import PositionControl
+
+    p = ControlParams()
+    gains = ((gp, gp, p.z_vel_p_acc), (gi, gi, p.z_vel_i_acc), (gd, gd, p.z_vel_d_acc))
+    pc = PositionControl(hover)
+    sp = [0.0, 0.0, 0.0]
+    sp[axis] = sign * err
+    for _ in range(int(5.0 / dt)):
+        res = pc.velocity_control(tuple(sp), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (math.nan,) * 3, dt, *gains,
+                                  p.tilt_max_air_rad, p.thr_min, p.thr_max, p.thr_xy_marg, True)
+    assert res.saturated_xy
+    assert sign * pc.vel_int[axis] <= G * math.tan(p.tilt_max_air_rad), pc.vel_int
