@@ -54,7 +54,10 @@ def pytest_configure(config: pytest.Config) -> None:
     if factory is not None:
         factory.getbasetemp()
     production_priority()
+    _remove_dirs_of_dead_runs(tempfile.gettempdir())
     run_dir = tempfile.mkdtemp(prefix="offboardd-run-")
+    with open(os.path.join(run_dir, _OWNER), "w") as f:  # for the next run's clean-up of killed runs
+        f.write(str(os.getpid()))
     os.environ[_RUN_DIR_ENV] = run_dir
     os.environ["TMPDIR"] = run_dir
     tempfile.tempdir = run_dir
@@ -78,11 +81,37 @@ def production_priority() -> None:
             os.nice(want - now)
 
 
+_OWNER = ".owner-pid"
+
+
+def _remove_dirs_of_dead_runs(base: str) -> None:
+    """A run that was killed (timeout, Ctrl-C twice) never got to its session finish: its
+    directory stays. The next run removes those whose owning process is gone (never one of a
+    run that is still going: other people's concurrent runs on this machine)."""
+    for name in os.listdir(base):
+        d = os.path.join(base, name)
+        if not name.startswith("offboardd-run-"):
+            continue
+        try:
+            with open(os.path.join(d, _OWNER)) as f:
+                pid = int(f.read().strip())
+        except (OSError, ValueError):
+            continue  # not ours to judge
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(d, ignore_errors=True)
+        except PermissionError:
+            pass  # alive (someone else's)
+
+
 def _listing(root: str, limit: int = 40) -> list[str]:
     out = []
     for dirpath, dirnames, filenames in os.walk(root):
         for name in sorted(dirnames + filenames):
-            out.append(os.path.relpath(os.path.join(dirpath, name), root))
+            rel = os.path.relpath(os.path.join(dirpath, name), root)
+            if rel != _OWNER:
+                out.append(rel)
     return sorted(out)[:limit]
 
 
