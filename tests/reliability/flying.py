@@ -71,12 +71,17 @@ class Flying:
         spent answering it; and whether any command other than status was accepted."""
         server, app = self.app._server, self.app
         rec = Served(app.cfg.failsafe.loop_stall_s)
-        orig_answer, orig_handle = server.answer, app.handle
+        orig_answer, orig_handle, orig_tick = server.answer, app.handle, app._tick_once
+        ticks = [0]  # every tick of the loop, idle ones too (app.clock.ticks: only while commanding)
+
+        def tick(*a: Any, **k: Any) -> Any:
+            ticks[0] += 1
+            return orig_tick(*a, **k)
 
         def answer(line: bytes, conn: Any = None) -> bytes:
             c0 = time.thread_time()
             out = orig_answer(line, conn)
-            rec.cpu_by_tick.setdefault(app.clock.ticks, []).append(time.thread_time() - c0)
+            rec.cpu_by_tick.setdefault(ticks[0], []).append(time.thread_time() - c0)
             return out
 
         def handle(cmd: Any) -> Any:  # every request that parsed reaches the daemon here
@@ -85,11 +90,11 @@ class Flying:
                 rec.accepted.append(cmd)
             return ok, result
 
-        server.answer, app.handle = answer, handle  # instance attributes: what the server calls
+        server.answer, app.handle, app._tick_once = answer, handle, tick  # instance attributes: what is called
         try:
             yield rec
         finally:
-            del server.answer, app.handle
+            del server.answer, app.handle, app._tick_once
 
     def failsafe_not_caused_by_requests(self, served: "Served") -> str | None:
         """None while engaged. After a failsafe: the reason, once shown not to be the requests'

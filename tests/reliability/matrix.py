@@ -30,7 +30,7 @@ import threading
 import time
 import traceback
 from dataclasses import dataclass, field
-from typing import Any, Awaitable, Callable
+from typing import Any, Awaitable, Callable, Iterator
 
 from daemon.control.types import Mode
 from daemon.service import supervisor as S
@@ -260,13 +260,33 @@ async def now_sim(h: Harness | SimHandle) -> dict[str, Any]:
     return await asyncio.to_thread(ctl.truth)
 
 
+@contextlib.contextmanager
+def counting_ticks(app: Any) -> Iterator[list[int]]:
+    """Count every tick of the daemon's loop, idle ones too (``app.clock.ticks`` counts only the
+    control-rate ticks while commanding)."""
+    n = [0]
+    orig = app._tick_once
+
+    def counted(*a: Any, **k: Any) -> Any:
+        n[0] += 1
+        return orig(*a, **k)
+
+    app._tick_once = counted  # an instance attribute: what the loop calls
+    try:
+        yield n
+    finally:
+        del app._tick_once
+
+
 async def daemon_alive(h: Harness) -> None:
-    """The daemon's loop still ticks and its socket still answers."""
-    n0 = h.app.clock.ticks
-    rep = await h.ctl("status")
-    check(bool(rep.get("ok")), f"status refused: {rep}")
-    await asyncio.sleep(0.3)
-    check(h.app.clock.ticks > n0, "control loop no longer ticks")
+    """The daemon's loop still ticks (idle or not: bounded on the sim clock) and its socket answers."""
+    with counting_ticks(h.app) as n:
+        rep = await h.ctl("status")
+        check(bool(rep.get("ok")), f"status refused: {rep}")
+        try:
+            await h.until_state(lambda a: n[0] >= 2, 3.0)
+        except AssertionError:
+            check(False, "control loop no longer ticks")
 
 
 def failsafe_reason(h: Harness) -> str | None:
