@@ -55,12 +55,19 @@ _mavsdk_log = structlog.get_logger("mavsdk")
 
 
 def _route_mavsdk_log() -> None:
-    """MAVSDK prints to stdout by default; send its warnings and errors through structlog."""
+    """MAVSDK prints to stdout by default; send its warnings and errors through structlog.
+
+    One level down from MAVSDK's own: its warnings are the library's diagnostics (e.g. "Unexpected
+    component ID 0" from component-metadata discovery on every connect), not events of the flight.
+    What matters to the operator (a failsafe, a refusal) is logged by the daemon itself at
+    warning, so ``journalctl -p warning`` stays a list of those; MAVSDK's errors still show there."""
     from mavsdk.logging import LogLevel, log_subscribe
 
     def on_log(level: Any, message: str, file: str | None, line: int) -> bool:
         if level >= LogLevel.WARN:
-            (_mavsdk_log.error if level >= LogLevel.ERROR else _mavsdk_log.warning)("mavsdk_log", message=message, where=f"{file}:{line}")
+            emit = _mavsdk_log.warning if level >= LogLevel.ERROR else _mavsdk_log.info
+            emit("mavsdk_log", mavsdk_level="error" if level >= LogLevel.ERROR else "warn",
+                 message=message, where=f"{file}:{line}")
         return True  # suppress the default print
 
     log_subscribe(on_log)
