@@ -101,10 +101,18 @@ class DaemonRun:
                                      f"{_short(last)}; PX4 mode={tr.mode} armed={tr.armed}\n{self.tail()}")
             time.sleep(0.1)
 
-    def wait_ready(self, sim_timeout_s: float = 40.0) -> dict[str, Any]:
-        """Connected: standby, telemetry flowing, PX4's mode known."""
-        return self.wait_status(lambda st: st.get("state") == "standby" and st.get("position_ned") is not None
-                                and st.get("connected") and st.get("flight_mode") not in (None, "UNKNOWN"), sim_timeout_s, "daemon ready")
+    def wait_ready(self, sim_timeout_s: float = 40.0, armable: bool = True) -> dict[str, Any]:
+        """Connected: standby, telemetry flowing, PX4's mode known; and (``armable``) the daemon has
+        seen PX4 report itself ready to arm with a home position. The daemon refuses a take-off
+        before that (in standby SYS_STATUS comes at 1 Hz, so a take-off sent the moment the daemon
+        connects can be refused for a health report it has not had yet)."""
+        def ready(st: dict[str, Any]) -> bool:
+            if not (st.get("state") == "standby" and st.get("position_ned") is not None
+                    and st.get("connected") and st.get("flight_mode") not in (None, "UNKNOWN")):
+                return False
+            vr = st.get("vehicle_ready") or {}
+            return not armable or bool(vr.get("armable") and vr.get("home_ok"))
+        return self.wait_status(ready, sim_timeout_s, "daemon ready")
 
     def wait_event(self, name: str, sim_timeout_s: float = 20.0) -> dict[str, Any]:
         t_end = self.px4.truth.truth().t_s + sim_timeout_s

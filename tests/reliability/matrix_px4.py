@@ -495,7 +495,7 @@ def row_arming_refused(ctx: Ctx) -> Result:
         px4.truth.sleep_sim(0.5)
     check(not ok, f"PX4's pre-arm check passes in POSCTL with no manual control: {said}")
     d = ctx.daemon()
-    d.wait_ready()
+    d.wait_ready(armable=False)  # PX4 is not ready to arm here: that is the row
     t_before = px4.truth.truth()
     n_ev = len(d.events())
     with px4.truth.record() as rec:
