@@ -50,10 +50,11 @@ class Harness:
     sock: str
 
     async def ctl(self, cmd: str, **kw: Any) -> dict[str, Any]:
-        r, w = await asyncio.open_unix_connection(self.sock)
+        # every step bounded: a request that cannot be made must fail the test, never hang it
+        r, w = await asyncio.wait_for(asyncio.open_unix_connection(self.sock), 10.0)
         try:
             w.write((json.dumps({"cmd": cmd, **kw}) + "\n").encode())
-            await w.drain()
+            await asyncio.wait_for(w.drain(), 10.0)
             line = await asyncio.wait_for(r.readline(), 10.0)
         finally:
             w.close()
