@@ -75,7 +75,9 @@ def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp
         settled_at(px4, d, n0, e0, 20.0, "waypoints: last point")
     # the truth passed near the first point on the way (it went there, not straight back)
     first = (t_ground.pos_ned[0] + 1.0, t_ground.pos_ned[1] - 1.0)
-    assert min(dist_xy(s.pos_ned, (*first, 0)) for s in wp_track) < EKF_XY_SLACK_M
+    # the daemon switches at acceptance_radius_m (0.5) in its estimate, which is up to the EKF's
+    # slack off the truth (a clean-clone CI run saw 1.87 m against a bound of 1.5)
+    assert min(dist_xy(s.pos_ned, (*first, 0)) for s in wp_track) < 0.5 + EKF_XY_SLACK_M
 
     # velocity 1 m/s north for 3 s (the real command line), renewed by nobody: it moves north, and
     # a hold over the socket before its time to live runs out keeps the daemon engaged
