@@ -757,9 +757,11 @@ class Vehicle:
         if name not in MODE_IDS or self._md is None:
             raise CommandError("set_mode", f"UNKNOWN_MODE_{name}")
         main, sub = MODE_IDS[name]
-        fields = {"target_system": 1, "target_component": 1, "command": 176, "confirmation": 0,
+        # Addressed to the autopilot we attached to: PX4 SITL instance N is system N + 1, and a
+        # DO_SET_MODE for system 1 is ignored (or taken by another vehicle) there.
+        fields = {"target_system": self._sysid, "target_component": 1, "command": 176, "confirmation": 0,
                   "param1": 1.0, "param2": float(main), "param3": float(sub), "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
-        msg = MavlinkMessage("COMMAND_LONG", 0, 0, 1, 1, json.dumps(fields))
+        msg = MavlinkMessage("COMMAND_LONG", 0, 0, self._sysid, 1, json.dumps(fields))
         loop = asyncio.get_running_loop()
         fut: asyncio.Future = loop.create_future()
 
