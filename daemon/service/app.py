@@ -50,6 +50,7 @@ from daemon.vehicle import telemetry as tm
 from daemon.vehicle.link import CommandError, LinkConfig, Vehicle, check_vehicle_params
 
 log = structlog.get_logger("offboardd")
+_isf = math.isfinite
 
 CENTRE = Sticks(0.0, 0.0, 0.0, 0.5)
 LAND_IDLE_THRUST = 0.0  # the end of our land, from ground contact (see _tick)
@@ -186,6 +187,8 @@ class App:
         self.computed = 0
         self._prev_odom: tm.Odometry | None = None
         self._reset_jump_m = 0.0
+        self._pos_valid_of: tm.Snapshot | None = None
+        self._pos_valid_v = False
         self._estimate_jump_m = 0.0
         self._tasks: set[asyncio.Task] = set()
         self._stop = asyncio.Event()
@@ -448,7 +451,7 @@ class App:
             else:
                 out = self._out_fresh
             if out is not None:
-                finite = all(math.isfinite(x) for x in (out.roll_rad, out.pitch_rad, out.yaw_rad, out.thrust))
+                finite = _isf(out.roll_rad) and _isf(out.pitch_rad) and _isf(out.yaw_rad) and _isf(out.thrust)
                 self.last_out = out
         obs = self._observation(snap, state, out, finite, now)
         self._apply(S.step(self.sv, S.Tick(obs), now), now)
@@ -495,7 +498,7 @@ class App:
         if od is None or snap.q_ned_frd is None:
             return None
         pos = np.array(od.pos_ned, dtype=float)
-        if not self._pos_valid(snap):
+        if not self._snap_pos_valid(snap):
             pos = np.full(3, np.nan)
         # estimator reset: how far the estimate jumped (beyond what the velocity explains)
         prev = self._prev_odom
@@ -518,6 +521,12 @@ class App:
         return VehicleState(t_s=od.t_s, pos_ned=pos, vel_ned=np.array(od.vel_ned, dtype=float), q_ned_frd=q,
                             yaw_rad=tm.yaw_of(q), armed=snap.armed, xy_reset_counter=od.reset_counter, z_reset_counter=od.reset_counter)
 
+    def _snap_pos_valid(self, snap: tm.Snapshot) -> bool:
+        """_pos_valid once per snapshot (the state and the observation both ask)."""
+        if self._pos_valid_of is not snap:
+            self._pos_valid_of, self._pos_valid_v = snap, self._pos_valid(snap)
+        return self._pos_valid_v
+
     @staticmethod
     def _pos_valid(snap: tm.Snapshot) -> bool:
         od = snap.odom
@@ -525,8 +534,10 @@ class App:
             return False
         # finite and physically plausible for a multicopter (not a corrupted or runaway estimate);
         # plain floats: twice per tick, and numpy's per-call cost dominates on 3-vectors
-        return all(math.isfinite(x) and abs(x) < 1e5 for x in np.asarray(od.pos_ned, dtype=float).tolist()) and \
-            all(math.isfinite(x) and abs(x) < 100.0 for x in np.asarray(od.vel_ned, dtype=float).tolist())
+        px, py, pz = np.asarray(od.pos_ned, dtype=float).tolist()
+        vx, vy, vz = np.asarray(od.vel_ned, dtype=float).tolist()
+        # abs(nan) < bound is False, so these also reject NaN; an infinity fails the bound too
+        return abs(px) < 1e5 and abs(py) < 1e5 and abs(pz) < 1e5 and abs(vx) < 100.0 and abs(vy) < 100.0 and abs(vz) < 100.0
 
     def _control_input(self, now: float, state: VehicleState) -> ControlInput:
         mode = self.sv.mode or Mode.OFFBOARD
@@ -590,9 +601,11 @@ class App:
         kind = self.source.kind if self.source is not None else None
         tracked = kind in ("hold", "follow") or (kind in ("goto", "waypoints", "takeoff") and out is not None and out.auto_done)
         if out is not None and state is not None and tracked:
-            sp = np.asarray(out.pos_sp_ned, dtype=float)
-            if np.all(np.isfinite(sp)) and np.all(np.isfinite(state.pos_ned)):
-                tracking = float(np.linalg.norm(sp - state.pos_ned))
+            sx, sy, sz = np.asarray(out.pos_sp_ned, dtype=float).tolist()
+            px, py, pz = state.pos_ned.tolist()
+            tracking = math.sqrt((sx - px) ** 2 + (sy - py) ** 2 + (sz - pz) ** 2)
+            if not _isf(tracking):
+                tracking = math.nan  # a NaN setpoint axis (or estimate): no tracking error
         overdue = -math.inf
         if self.source is not None and math.isfinite(self.source.expires_mono) and self.sv.mode in (Mode.OFFBOARD, Mode.AUTO):
             overdue = now - self.source.expires_mono
@@ -602,7 +615,7 @@ class App:
             armed=snap.armed,
             flight_mode=snap.flight_mode,
             pos_ned=pos,  # type: ignore[arg-type]
-            pos_valid=self._pos_valid(snap),
+            pos_valid=self._snap_pos_valid(snap),
             healthy=snap.healthy,
             pos_age_s=snap.odom_age_s,
             att_age_s=snap.att_age_s,

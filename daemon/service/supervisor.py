@@ -277,7 +277,8 @@ class Supervisor:
     @property
     def commanding(self) -> bool:
         """True while our controller output must go to the vehicle."""
-        return self.state in (State.ENGAGING, State.ENGAGED)
+        st = self.state  # asked ~10 times a tick: identity tests, not a tuple search with Enum ==
+        return st is State.ENGAGING or st is State.ENGAGED
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -524,7 +525,10 @@ def _engage(sv: Supervisor, ev: EngageRequest, now_s: float, actions: list[Actio
 
 def _tick(sv: Supervisor, obs: Observation, now_s: float, actions: list[Action]) -> Step:
     prev_armed = sv.armed
-    sv = replace(sv, armed=obs.armed, flight_mode=obs.flight_mode)
+    # replace() only where something changed: a tick is ~1000 Python calls on a Pi's budget and
+    # each replace of this 20-field state is ~25 of them; the last one (obs) is always needed.
+    if sv.armed != obs.armed or sv.flight_mode != obs.flight_mode:
+        sv = replace(sv, armed=obs.armed, flight_mode=obs.flight_mode)
 
     if not obs.connected:
         if sv.commanding:
@@ -546,8 +550,7 @@ def _tick(sv: Supervisor, obs: Observation, now_s: float, actions: list[Action])
         sv = _tick_engaged(sv, obs, now_s, actions, prev_armed)
     else:
         sv = _tick_idle(sv, obs, now_s, actions)
-    sv = replace(sv, rc_mode=obs.rc_mode)
-    return Step(replace(sv, obs=obs), tuple(actions))
+    return Step(replace(sv, rc_mode=obs.rc_mode, obs=obs), tuple(actions))
 
 
 def _tick_engaging(sv: Supervisor, obs: Observation, now_s: float, actions: list[Action], prev_armed: bool) -> Supervisor:
@@ -590,7 +593,8 @@ def _tick_engaged(sv: Supervisor, obs: Observation, now_s: float, actions: list[
     f, tracking = check_failsafes(sv, obs, now_s)
     if f is not None:
         return _enter_failsafe(sv, f, obs.pos_valid, now_s, actions)
-    sv = replace(sv, tracking_bad_since_s=tracking)
+    if tracking != sv.tracking_bad_since_s:
+        sv = replace(sv, tracking_bad_since_s=tracking)
     # the switch acts when it is moved; its first reading (RC just came on) is only a baseline
     if obs.rc_mode is not None and sv.rc_mode is not None and obs.rc_mode != sv.rc_mode and obs.rc_mode != sv.mode:
         actions.append(SetMode(sv.mode, obs.rc_mode))
