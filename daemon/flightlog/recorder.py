@@ -261,8 +261,10 @@ class FlightRecorder:
         self._seq += 1
         self._q.put(("data", self._file_id, b"".join(parts)))
 
-    def event(self, kind: str, t_mono_s: float | None = None, **fields: Any) -> None:
-        """A logged string '<kind> k=v ...' (failsafe* -> warning level, error* -> error)."""
+    def event(self, kind: str, t_mono_s: float | None = None, /, **fields: Any) -> None:
+        """A logged string '<kind> k=v ...' (failsafe* -> warning level, error* -> error).
+        ``kind`` and ``t_mono_s`` are positional-only: the supervisor's events carry fields of
+        those names too (fallback_confirmed kind=hold), which a keyword would collide with."""
         if self._closed or not self._file_id or self._failed_id == self._file_id:
             return
         ts = schema.us(self._clock() if t_mono_s is None else t_mono_s)

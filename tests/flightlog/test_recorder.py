@@ -364,3 +364,17 @@ def test_from_log_config(tmp_path):
         assert rec is not None and rec.directory == tmp_path and rec.max_files > 10**9 and not rec.log_standby
     finally:
         rec.close()
+
+
+def test_an_event_may_carry_fields_named_kind_and_t_mono_s(tmp_path):
+    """The supervisor's fallback_confirmed / fallback_refused / fallback_unconfirmed carry a
+    field ``kind`` (hold or land): recording one must neither raise (it once did, in the control
+    tick: tick_failed, and the tick's remaining actions lost) nor lose the field."""
+    rec = FlightRecorder(tmp_path)
+    fly(rec, ToyController, ControlParams(), n=20, at={"poke": 10}, log_poke=False,
+        poke=lambda ctrl: rec.event("fallback_confirmed", 1000.2, kind="hold", t_mono_s="x", flight_mode="AUTO_LOITER"))
+    assert rec.close()
+    (path,) = sorted(tmp_path.glob("offboardd-*.ulg"))
+    evs = [e for e in load_flight(path).events if e.kind == "fallback_confirmed"]
+    assert len(evs) == 1
+    assert evs[0].fields == {"kind": "hold", "t_mono_s": "x", "flight_mode": "AUTO_LOITER"}
