@@ -358,6 +358,12 @@ class Px4Vehicle:
             relay.clear()
 
 
+SIM_ONLY_FAULTS = ("position_freeze (EKF2 does not repeat a sample; the relay would have to rewrite ODOMETRY's content)",
+                   "estimate_jump (needs an EKF2 reset on demand)",
+                   "wind and gusts (no wind into SIH from outside)",
+                   "battery swap (PX4's battery simulator refills at a restart: the restart itself is flown)",
+                   "the pilot's RC mode switch (no RC in this SITL: the ground station's DO_SET_MODE is flown instead)")
+
 VEHICLES: dict[str, Callable[[random.Random, argparse.Namespace], Any]] = {"sim": SimVehicle, "px4": Px4Vehicle}
 
 
@@ -695,6 +701,8 @@ def soak_section(res: dict[str, Any], ok: bool, args: argparse.Namespace) -> str
     if res.get("gcs_outcomes"):
         lines += ["", "Ground-station mode switches (wanted, outcome, PX4's mode before): "
                   + ", ".join(f"{k} {v}" for k, v in res["gcs_outcomes"].items()) + "."]
+    if args.vehicle == "px4":
+        lines += ["", "Sim-only (the sim soak injects them, real PX4 cannot be made to from outside): " + "; ".join(SIM_ONLY_FAULTS) + "."]
     for key in ("exceptions_detail", "stuck_detail", "restart_touched_detail"):
         if res.get(key):
             lines += ["", f"{key}: " + "; ".join(res[key])]
