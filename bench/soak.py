@@ -368,6 +368,10 @@ VEHICLES: dict[str, Callable[[random.Random, argparse.Namespace], Any]] = {"sim"
 
 
 # ---------------------------------------------------------------------------- the soak
+# the commands a step may give while engaged, with their weights
+COMMANDS = {"goto": 5, "velocity": 4, "hold": 2, "waypoints": 2, "follow": 1, "sticks": 3, "offboard": 2, "land": 1}
+
+
 class Soak:
     def __init__(self, args: argparse.Namespace) -> None:
         self.minutes = args.minutes
@@ -382,6 +386,15 @@ class Soak:
         self.refused_in_a_row = 0
         self.engaging_since: float | None = None
         self._crashed_seen = False
+        self.command_deck = list(COMMANDS)
+        self.fault_deck = list(self.vehicle.faults)
+
+    def draw(self, deck: list[str], weights: dict[str, int]) -> str:
+        """The next of ``deck`` (every kind once, in order, so that even a short run flies each),
+        then a weighted random draw."""
+        if deck:
+            return deck.pop(0)
+        return self.rng.choices(list(weights), list(weights.values()))[0]
 
     def say(self, msg: str) -> None:
         if self.verbose:
@@ -439,8 +452,8 @@ class Soak:
             return
         home = tr.get("home_ned") or [0.0, 0.0, 0.0]
         hd = home[2] if home and home[2] is not None else 0.0
-        kind = r.choices(["goto", "velocity", "hold", "waypoints", "follow", "sticks", "offboard", "land"],
-                         [5, 4, 2, 2, 1, 3, 2, 1])[0]
+        kind = self.draw(self.command_deck, COMMANDS)
+        self.counts[f"command_{kind}"] += 1
         if kind == "goto":
             self.ctl("goto", n=r.uniform(-6, 6), e=r.uniform(-6, 6), d=hd - r.uniform(1.5, 4.0), yaw_deg=r.uniform(-180, 180))
             self.sleep_sim(r.uniform(2, 6))
@@ -475,8 +488,7 @@ class Soak:
             self.sleep_sim(r.uniform(3, 10))
 
     def random_fault(self) -> None:
-        faults = self.vehicle.faults
-        kind = self.rng.choices(list(faults), list(faults.values()))[0]
+        kind = self.draw(self.fault_deck, self.vehicle.faults)
         self.counts[f"fault_{kind}"] += 1
         self.say(f"fault {kind}")
         if kind == "sigstop":
@@ -672,6 +684,9 @@ class Soak:
             "log_events": events,
             "non_json_lines": bad_lines,
             "failsafe_reasons": dict(sorted(reasons.items())),
+            "command_kinds": sum(1 for k in self.counts if k.startswith("command_")),
+            "fault_kinds": sum(1 for k in self.counts if k.startswith("fault_")),
+            "command_counts": {k[8:]: v for k, v in sorted(self.counts.items()) if k.startswith("command_")},
             "fault_counts": {k[6:]: v for k, v in sorted(self.counts.items()) if k.startswith("fault_")},
         }
         if isinstance(self.vehicle, Px4Vehicle):

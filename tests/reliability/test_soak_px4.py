@@ -33,8 +33,11 @@ pytestmark = [pytest.mark.px4, pytest.mark.timeout(600),
 def test_one_minute_soak_against_px4():
     if find_run_sh() is None:
         pytest.fail(f"{REQUIRE_ENV} is set but {HOW_TO_GET}", pytrace=False)
-    p, kv, detail = run_soak(["--vehicle", "px4", "--minutes", "1", "--seed", "11", "--restart-after", "15",
+    p, kv, detail = run_soak(["--vehicle", "px4", "--minutes", "1.25", "--seed", "11", "--restart-after", "30",
                               "--restart-every", "1000"], timeout_s=560)
     assert kv["vehicle"] == "px4", kv
     assert_clean(p, kv, detail)
     assert kv["px4_restarts"] == "1", kv  # PX4 restarted under the daemon once
+    # each kind is drawn once before any repeats (goto first, then velocity, hold, waypoints, ...;
+    # sigstop, link drop, heartbeat stop, position stop, ...): a short run still spans several
+    assert int(kv["command_kinds"]) >= 3 and int(kv["fault_kinds"]) >= 3, kv
