@@ -240,6 +240,7 @@ class Px4Vehicle:
         self.rng = rng
         self.restart_at = args.restart_after
         self.restart_every = args.restart_every
+        self.restart_gap_s = args.restart_gap
         self.restarts_forced = args.restart_after is not None and args.restart_after < 1e9
         self.max_tilt_deg = 0.0
         self.max_ground_hit_m_s = 0.0
@@ -322,6 +323,10 @@ class Px4Vehicle:
         reboot. The relay stays, so the daemon's link is the one it had."""
         inst = self.px4.instance
         self._stop_px4()
+        # PX4 SITL is back in ~1 s, a real autopilot's reboot takes seconds: down long enough for
+        # MAVSDK to declare the disconnect (3 s without a HEARTBEAT), so the daemon re-attaches.
+        # (With a ~1.5 s gap it never saw a disconnect at all: 2026-12-17.)
+        time.sleep(self.restart_gap_s)
         self._start_px4(inst)
         d.px4 = self.px4
         self.restart_at = soak.t_run() + self.restart_every
@@ -377,6 +382,7 @@ class Soak:
         self.minutes = args.minutes
         self.rng = random.Random(args.seed)
         self.verbose = not args.quiet
+        self.keep_log = args.keep_log
         self.vehicle = VEHICLES[args.vehicle](self.rng, args)
         self.counts: collections.Counter[str] = collections.Counter()
         self.crashes = 0
@@ -630,6 +636,8 @@ class Soak:
                     rc = d.proc.returncode
                 with open(d.log_path, "rb") as f:
                     raw = f.read().decode(errors="replace")
+                if self.keep_log:
+                    shutil.copyfile(d.log_path, self.keep_log)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)  # the daemon's log was read above
         return self.judge(raw, rc, time.monotonic() - self.t_start, self.t_start + warm)
@@ -756,7 +764,10 @@ def main() -> int:
                          "(default: --restart-every)")
     ap.add_argument("--restart-every", type=float, default=150.0, metavar="S",
                     help="px4: after a restart, the next one S s later (default 150)")
+    ap.add_argument("--restart-gap", type=float, default=4.0, metavar="S",
+                    help="px4: PX4 stays down S s (wall) before it starts again (default 4: past MAVSDK's 3 s disconnect)")
     ap.add_argument("--write-doc", action="store_true", help="put the figures into docs/RELIABILITY.md")
+    ap.add_argument("--keep-log", metavar="PATH", help="copy the daemon's log here at the end")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args()
     if args.vehicle == "px4":
