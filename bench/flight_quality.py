@@ -603,8 +603,11 @@ class OffboarddPx4Driver(OffboarddDriver):
         return (float(p[0]), float(p[1]), float(p[2])) if p else (math.nan, math.nan, math.nan)
 
     def takeoff(self) -> None:
+        # ...and PX4 has told the daemon it is armable with a home (SYS_STATUS comes at 1 Hz in
+        # standby: a take-off sent before the first health report is refused up front)
         self.d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN"
-                          and s.get("position_ned") is not None, 90.0)
+                          and s.get("position_ned") is not None
+                          and bool((s.get("vehicle_ready") or {}).get("armable")) and bool((s.get("vehicle_ready") or {}).get("home_ok")), 90.0)
         self.req("status")
         self.sim.control.home_ned = self.estimate()  # the estimate on the ground: altitudes relative to it
         super().takeoff()
