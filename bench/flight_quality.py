@@ -413,6 +413,18 @@ def metrics(fl: Flight, extra: dict[str, float]) -> dict[str, float]:
             e = [norm(r[src], p_at) for r in after]
             m[f"failsafe_max_dev_m{sfx}"] = max(e)
             m[f"failsafe_end_dev_m{sfx}"] = e[-1]
+    # The estimator's own horizontal error (truth - estimate, both about the take-off point: its drift
+    # since take-off plus its noise): what every controller flying on the estimate carries into the
+    # ground-truth figures. A perfect controller's truth RMS is about this, so a truth ratio cannot go
+    # much below (this) / (the other controller's truth RMS). "_wander": the same less its mean over
+    # the segment (the noise and wander alone, without the slowly drifting offset).
+    for tag, skip in (("hover", 0.0), ("circle", 4.0), ("eight", 4.0)):
+        seg = [r for r in fl.seg(tag) if r["t"] >= skip and all(math.isfinite(float(x)) for x in r["est"][:2])]
+        if seg:
+            d = [(float(r["pos"][0]) - float(r["est"][0]), float(r["pos"][1]) - float(r["est"][1])) for r in seg]
+            mx, my = sum(a for a, _ in d) / len(d), sum(b for _, b in d) / len(d)
+            m[f"{tag}_ekf_h_rms_m"] = rms([math.hypot(a, b) for a, b in d])
+            m[f"{tag}_ekf_h_wander_m"] = rms([math.hypot(a - mx, b - my) for a, b in d])
     m["payload_hover_thrust_err"] = abs(extra.get("hte_est", math.nan) - extra.get("hte_true", math.nan))
     m["failsafe_hold_after_s"] = extra.get("hold_after_s", math.nan)
     m["crashed"] = extra.get("crashed", 0.0)
@@ -683,6 +695,9 @@ PX4_ROWS = [("hover_h_rms_m", "hover horizontal RMS (m)"), ("hover_v_rms_m", "ho
             ("circle_h_rms_m", "circle horizontal RMS (m)"), ("circle_rms_m", "circle 3-D RMS (m)"), ("circle_max_m", "circle 3-D max (m)"),
             ("eight_h_rms_m", "eight horizontal RMS (m)"), ("eight_rms_m", "eight 3-D RMS (m)"), ("eight_max_m", "eight 3-D max (m)"),
             ("payload_dip_m", "payload altitude dip (m)"), ("payload_recovery_s", "payload recovery (s)"),
+            ("hover_ekf_h_rms_m", "hover: estimator's horizontal error RMS (m)"),
+            ("circle_ekf_h_rms_m", "circle: estimator's horizontal error RMS (m)"),
+            ("eight_ekf_h_rms_m", "eight: estimator's horizontal error RMS (m)"),
             ("failsafe_max_dev_m", "failsafe max deviation (m)"), ("failsafe_end_dev_m", "failsafe final offset (m)")]
 
 # (figure, source suffix, kind, bound): ratio offboardd/px4 <= bound, or for "abs" the value itself
@@ -736,6 +751,13 @@ def px4_docs_section(per: dict[str, dict[str, list[float]]], cmd: str, loads: li
         oa, pa = per["offboardd"].get(key, []), per["px4"].get(key, [])
         lines.append(f"| {label} | {B.fmt(med(oa))} [{spread(oa)}] | {B.fmt(med(pa))} [{spread(pa)}] | | | | |")
     lines += ["", "Goals (issue 13), medians:", ""] + px4_goal_lines(per)
+    floors = []
+    for tag in ("circle", "eight", "hover"):
+        ekf, px4_truth = med(per["offboardd"].get(f"{tag}_ekf_h_rms_m", [])), med(per["px4"].get(f"{tag}_h_rms_m", []))
+        floors.append(f"{tag} {B.fmt(ekf)} m / {B.fmt(px4_truth)} m = {B.fmt(ratio(ekf, px4_truth), 2)}")
+    lines += ["", "The estimator's floor under the ground-truth goals: a controller that tracked its estimate perfectly "
+              "would still be off the truth by the estimator's own error, so the best truth ratio reachable is about "
+              "(offboardd's estimator error) / (PX4's truth RMS): " + "; ".join(floors) + "."]
     lines += ["", "Figures (first run): " + ", ".join(f"[{os.path.basename(p)}](bench/{os.path.basename(p)})" for p in figs), ""]
     return "\n".join(lines)
 
