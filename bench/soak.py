@@ -719,6 +719,7 @@ def soak_section(res: dict[str, Any], ok: bool, args: argparse.Namespace) -> str
         keys[keys.index("stuck") + 1:keys.index("stuck") + 1] = ["restart_touched"]
         keys += ["max_tilt_deg", "max_ground_hit_m_s"]
     lines += [f"| {k} | {res[k]} |" for k in keys]
+    lines += ["", "Commands drawn: " + (", ".join(f"{k} {v}" for k, v in res.get("command_counts", {}).items()) or "none") + "."]
     lines += ["", "Faults injected: " + (", ".join(f"{k} {v}" for k, v in res["fault_counts"].items()) or "none") + ".",
               "", "Failsafe reasons logged by the daemon: " + (", ".join(f"{k} {v}" for k, v in res["failsafe_reasons"].items()) or "none") + "."]
     if res.get("gcs_outcomes"):
