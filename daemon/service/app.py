@@ -625,7 +625,11 @@ class App:
             armable=snap.armable,
             home_ok=snap.home_ok,
             arm_problems=self.vehicle.arm_problems(now) if not snap.armable else (),
+            health_reported=self._health_reported(snap),
         )
+
+    def _health_reported(self, snap: tm.Snapshot) -> bool:
+        return snap.armable or (snap.health_known and tm.health_reported(self.vehicle.health.get()[0]))
 
     # ------------------------------------------------------------------ supervisor actions
     def _apply(self, st: S.Step, now: float) -> None:
@@ -866,7 +870,7 @@ class App:
             "position_age_s": snap.odom_age_s if snap else None,
             "link_rtt_ms": self.vehicle.last_rtt_s() * 1e3 if self.vehicle.rtts else None,
             "battery_pct": snap.battery_pct if snap else None,
-            "vehicle_ready": {"armable": snap.armable, "home_ok": snap.home_ok,
+            "vehicle_ready": {"armable": snap.armable, "home_ok": snap.home_ok, "health_reported": self._health_reported(snap),
                               "arm_problems": list(self.vehicle.arm_problems()) if not snap.armable else []} if snap else None,
             "setpoint": {
                 "kind": src.kind if src else None,

@@ -116,6 +116,7 @@ class Observation:
     armable: bool = True
     home_ok: bool = True
     arm_problems: tuple[str, ...] = ()
+    health_reported: bool = True  # PX4 has sent its health (SYS_STATUS) since we connected
 
 
 @dataclass(frozen=True)
@@ -315,8 +316,12 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
         return f"will not arm in flight mode {obs.flight_mode}"
     if not obs.armed and not obs.armable:
         # PX4 would refuse the arm: say so now, in PX4's words, instead of accepting and failing
-        why = "; ".join(obs.arm_problems) if obs.arm_problems else "its pre-arm checks fail (SYS_STATUS)"
-        return f"{PX4_NOT_READY}: {why}"
+        if obs.arm_problems:
+            return f"{PX4_NOT_READY}: {'; '.join(obs.arm_problems)}"
+        if not obs.health_reported:
+            # nothing is wrong that we know of: PX4 has not told us yet (right after connecting)
+            return f"{PX4_HEALTH_UNKNOWN} (no SYS_STATUS since the daemon connected; in standby it comes at 1 Hz): try again in a few seconds"
+        return f"{PX4_NOT_READY}: its pre-arm checks fail (SYS_STATUS)"
     if not obs.armed and not obs.home_ok:
         return f"{PX4_NOT_READY}: no home position yet"
     if not obs.pos_valid:
@@ -340,6 +345,7 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
 
 
 PX4_NOT_READY = "PX4 is not ready to arm"  # refusals starting with this come from the vehicle's side
+PX4_HEALTH_UNKNOWN = "PX4's health has not been reported yet"  # not PX4's refusal: it has not spoken
 
 
 def failsafe_text(reason: str, action: str) -> str:

@@ -32,6 +32,7 @@ FAULTS = {
     "packet_loss": "pct: 0..100, link -- random datagram loss each way; or drop: k, of: n -- of every n "
                    "datagrams of each message id, each way, the first k are lost (deterministic)",
     "heartbeat_stop": "on: bool=true, link -- HEARTBEAT not sent",
+    "health_stop": "on: bool=true, link -- SYS_STATUS (PX4's health report) not sent",
     "position_stop": "on: bool=true, link -- LOCAL_POSITION_NED/ODOMETRY/GLOBAL_POSITION_INT not sent",
     "position_freeze": "on: bool=true, link -- position messages repeat their last content",
     "estimate_jump": "dn, de, dd: m, count_reset: bool=true -- estimator reset (jump)",
@@ -42,7 +43,7 @@ FAULTS = {
     "motor_fail": "motor: 0..3 -- that motor stops",
     "clear": "link -- all link faults off",
 }
-_LINK_FAULTS = frozenset(("link_drop", "link_delay", "packet_loss", "heartbeat_stop", "position_stop",
+_LINK_FAULTS = frozenset(("link_drop", "link_delay", "packet_loss", "heartbeat_stop", "health_stop", "position_stop",
                           "position_freeze", "clear"))
 
 
@@ -216,6 +217,9 @@ class ControlHandler:
         elif fault == "heartbeat_stop":
             for lk in links:
                 lk.faults.heartbeats = not on
+        elif fault == "health_stop":
+            for lk in links:
+                lk.faults.health = not on
         elif fault in ("position_stop", "position_freeze"):
             state = ("stopped" if fault == "position_stop" else "frozen") if on else "normal"
             for lk in links:

@@ -187,12 +187,13 @@ class LinkFaults:
     loss_drop: int = 0
     loss_of: int = 0
     heartbeats: bool = True  # False: HEARTBEAT not sent (MAVSDK declares loss after 3 s)
+    health: bool = True  # False: SYS_STATUS not sent (PX4's health: a peer has none until it comes)
     position_stream: str = "normal"  # "normal" | "stopped" | "frozen"
 
     def as_dict(self) -> dict[str, Any]:
         return {"drop": self.drop, "delay_s": self.delay_s, "loss_pct": self.loss_pct,
                 "loss_pattern": [self.loss_drop, self.loss_of] if self.loss_of else None,
-                "heartbeats": self.heartbeats, "position_stream": self.position_stream}
+                "heartbeats": self.heartbeats, "health": self.health, "position_stream": self.position_stream}
 
 
 class _Writer:
@@ -581,7 +582,7 @@ def send_due(v: Vehicle, link: MavlinkLink) -> None:
     if t < v.commander.boot.heartbeat_s:
         return  # PX4 is not up yet: nothing on the wire
     for name in link.due(t, v.est().t_s):
-        if name == "HEARTBEAT" and not link.faults.heartbeats:
+        if (name == "HEARTBEAT" and not link.faults.heartbeats) or (name == "SYS_STATUS" and not link.faults.health):
             continue
         m = build(v, link, name)
         if m is not None:

@@ -82,6 +82,18 @@ def put_estimate(latest: Latest[Odometry], od: Odometry, t_mono: float | None = 
     return True
 
 
+def health_reported(health: Any) -> bool:
+    """Has PX4 reported its health since we connected? MAVSDK publishes its Health on every
+    HEARTBEAT, with every flag False until the first SYS_STATUS has been processed (in standby
+    that comes at 1 Hz), so "not armable" alone cannot tell "PX4 says no" from "PX4 has not said
+    yet". A SYS_STATUS sets the sensor flags from the sensors PX4 has (a gyro and an accelerometer
+    on every PX4 that flies) and the pre-arm bit: all of them False means no report yet."""
+    if health is None:
+        return False
+    flags = ("is_gyrometer_calibration_ok", "is_accelerometer_calibration_ok", "is_magnetometer_calibration_ok", "is_armable")
+    return any(bool(getattr(health, f, False)) for f in flags)
+
+
 def fast_interval(dt_s: float, rate_hz: float) -> bool:
     """Whether two consecutive position samples ``dt_s`` apart (vehicle time) show the control-rate
     stream rather than the standby one (a few Hz). Up to two control periods, for a missed sample;

@@ -65,16 +65,37 @@ def test_commands_report_their_outcomes_and_the_ground_station_hears_the_daemon(
     # --timeout bounds the wait: exit 1 with what was last seen; the goto goes on (far: 40 m)
     r = ctl(d, "goto", "40", "0", "-3", "--timeout", "0.3")
     assert r.returncode == 1 and "goto: no outcome within 0.3 s (last: flying to (40, 0, -3))" in r.stderr, (r.returncode, r.stderr)
-    # another goto replaces it (the first one fails: superseded), waited for, as JSON
+
+    # A goto a waiting ctl follows, replaced by another: the first fails (superseded) and its ctl
+    # says so. The replacement goes over the socket the moment the first is accepted (command 3:
+    # takeoff 1, the goto above 2): a second ctl process would race the vehicle, since on a
+    # loaded host a process start can take longer than the flight (the goto above arrived at
+    # 40 m before the next ctl was up: the daemon was right to say "arrived").
+    first = subprocess.Popen([sys.executable, "-m", "daemon", "ctl", "--socket", d.sock, "goto", "-30", "0", "-3", "--timeout", "60"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        end = time.monotonic() + 120
+        while not d.ctl("outcome", id=3)["ok"]:
+            assert first.poll() is None and time.monotonic() < end, first.communicate(timeout=5)
+            time.sleep(0.02)
+        assert d.ctl("goto", n=3.0, e=0.0, d=-3.0)["ok"]  # command 4, >= 30 m before the first could arrive
+        out, err = first.communicate(timeout=120)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait(5)
+    assert first.returncode == 1 and "goto failed: superseded by command 4 (goto)" in err, (first.returncode, out, err)
+    # the goto that replaced it, replaced in turn by one waited for, as JSON (same target)
     r = ctl(d, "goto", "3", "0", "-3", "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
-    assert res["ok"] is True and res["outcome"] == "succeeded" and res["reason"] == "arrived at (3, 0, -3)", res
+    assert res["ok"] is True and res["outcome"] == "succeeded" and res["reason"] == "arrived at (3, 0, -3)" and res["id"] == 5, res
     tr = sim.control.truth()
     assert math.hypot(tr["pos_ned"][0] - 3.0, tr["pos_ned"][1]) < 1.5  # the estimate wanders; truth is near
 
     st = json.loads(ctl(d, "status", "--json").stdout)
-    assert st["last_failed"]["cmd"] == "goto" and st["last_failed"]["reason"] == "superseded by command 3 (goto)"
+    assert st["last_failed"] is not None and st["last_failed"]["cmd"] == "goto", st["last_failed"]
+    assert st["last_failed"]["id"] == 4 and st["last_failed"]["reason"] == "superseded by command 5 (goto)", st["last_failed"]
 
     r = ctl(d, "release")
     assert r.returncode == 0 and r.stdout.startswith("ok release: released: PX4 in Hold"), (r.stdout, r.stderr)
@@ -87,6 +108,26 @@ def test_commands_report_their_outcomes_and_the_ground_station_hears_the_daemon(
     tr = sim.control.truth()
     assert not tr["armed"] and tr["on_ground"]
     assert all(t.sysid == 1 and t.compid == 195 and t.text.startswith("offboardd: ") for t in gcs.ours())
+
+
+def test_takeoff_before_px4s_first_health_report_is_refused_saying_so():
+    """Right after connecting, PX4's health (SYS_STATUS, 1 Hz in standby) may not have come yet:
+    the refusal must say that, not that PX4's pre-arm checks fail."""
+    sim = start_sim()
+    try:
+        sim.control.inject("health_stop", on=True)  # before the daemon connects: it never had one
+        with daemon_process(sim) as d:
+            st = d.wait_ready(lambda s: s["state"] == "standby" and s["flight_mode"] != "UNKNOWN" and s["position_ned"] is not None)
+            assert st["vehicle_ready"]["health_reported"] is False and st["vehicle_ready"]["armable"] is False, st["vehicle_ready"]
+            r = ctl(d, "takeoff", "3")
+            assert r.returncode == 1, (r.stdout, r.stderr)
+            assert "takeoff refused: engage AUTO: PX4's health has not been reported yet (no SYS_STATUS since the daemon connected" in r.stderr, r.stderr
+            assert "pre-arm" not in r.stderr and not sim.control.truth()["armed"]
+            sim.control.inject("health_stop", on=False)
+            st = d.wait_ready(lambda s: s["vehicle_ready"]["armable"])
+            assert st["vehicle_ready"]["health_reported"] is True
+    finally:
+        sim.close()
 
 
 def test_refusal_up_front_failsafe_failure_status_and_our_landing(flight):
@@ -149,6 +190,7 @@ def test_refusal_up_front_failsafe_failure_status_and_our_landing(flight):
     r = ctl(d, "engage", "OFFBOARD")
     assert r.returncode == 0 and r.stdout.startswith("ok engage: engaged OFFBOARD"), (r.stdout, r.stderr)
     samples = []
+    _, ev_next = sim.control.events()
     proc = subprocess.Popen([sys.executable, "-m", "daemon", "ctl", "--socket", d.sock, "land"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     ground = None
@@ -160,7 +202,9 @@ def test_refusal_up_front_failsafe_failure_status_and_our_landing(flight):
     assert proc.returncode == 0 and out.startswith("ok land: landed and disarmed"), (out, err)
     tr = sim.control.truth()
     samples.append((tr["t_s"], tr["on_ground"], tr["vel_ned"][2], tr["armed"]))
-    disarm = next(t for t, _, _, armed in samples if not armed)
+    # the disarm on the sim's clock from its own event (a truth poll on a loaded host can come
+    # late); the touchdown from the polled truth (a late poll only makes the interval shorter)
+    disarm = next(e["t_s"] for e in sim.control.events(ev_next)[0] if e["event"] == "disarmed")
     for t, on_ground, vd, _ in reversed([s for s in samples if s[0] <= disarm]):
         if not (on_ground and abs(vd) < 0.1):
             break

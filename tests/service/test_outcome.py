@@ -130,6 +130,15 @@ def test_takeoff_refused_in_px4s_words_when_px4_is_not_ready_to_arm():
     assert st.error == "PX4 is not ready to arm: its pre-arm checks fail (SYS_STATUS)"
     st = S.step(standby(replace(OBS, home_ok=False)), S.EngageRequest(Mode.AUTO, arm=True), 1.0)
     assert st.error == "PX4 is not ready to arm: no home position yet"
+    # right after connecting PX4 may not have reported its health yet (SYS_STATUS at 1 Hz in
+    # standby): that is no refusal of PX4's, and the words say so
+    st = S.step(standby(replace(OBS, armable=False, health_reported=False)), S.EngageRequest(Mode.AUTO, arm=True), 1.0)
+    assert st.error.startswith("PX4's health has not been reported yet (no SYS_STATUS since the daemon connected")
+    assert "pre-arm" not in st.error and S.PX4_NOT_READY not in st.error and st.sv.state == S.State.STANDBY
+    assert not any(isinstance(a, S.Arm) for a in st.actions)
+    # PX4's own words, when it has said something (events), come first
+    st = S.step(standby(replace(OBS, armable=False, health_reported=False, arm_problems=("Preflight Fail: ekf",))), S.EngageRequest(Mode.AUTO, arm=True), 1.0)
+    assert st.error == "PX4 is not ready to arm: Preflight Fail: ekf"
     # armed already (taking over a flying vehicle): PX4's arming readiness is not asked
     armed = replace(OBS, armed=True, flight_mode="POSCTL", armable=False)
     assert S.step(standby(armed), S.EngageRequest(Mode.POSCTL), 1.0).error is None
@@ -197,3 +206,21 @@ def test_ground_contact_needs_a_commanded_descent_that_does_not_happen_for_px4s_
     s = run(0.7, (0.0, 0.0, 0.0), 1.0)
     s = run(0.7, (0.0, 0.0, 0.6), 0.02, s)
     assert not run(0.7, (0.0, 0.0, 0.0), 1.0, s).contact
+
+
+def test_health_reported_only_once_a_sys_status_set_its_flags():
+    from types import SimpleNamespace
+
+    from daemon.vehicle.telemetry import health_reported
+
+    flags = ("is_gyrometer_calibration_ok", "is_accelerometer_calibration_ok", "is_magnetometer_calibration_ok",
+             "is_local_position_ok", "is_global_position_ok", "is_home_position_ok", "is_armable")
+
+    def health(**on: bool) -> SimpleNamespace:
+        return SimpleNamespace(**{f: on.get(f, False) for f in flags})
+
+    assert not health_reported(None)  # no HEARTBEAT yet
+    assert not health_reported(health())  # MAVSDK's Health on a HEARTBEAT before any SYS_STATUS
+    assert not health_reported(health(is_home_position_ok=True))  # HOME_POSITION is not SYS_STATUS
+    assert health_reported(health(is_gyrometer_calibration_ok=True, is_accelerometer_calibration_ok=True))  # sensors, pre-arm failing
+    assert health_reported(health(is_armable=True))
