@@ -446,6 +446,13 @@ SCEN = {"hover": "hover 30 s", "step_h": "5 m horizontal step", "step_v": "3 m v
 
 
 def plot(model: str, seed: int, flights: dict[str, Flight]) -> list[str]:
+    return plot_scenarios(flights, SCEN, f"fq_{model}", "t (s)", "setpoint",
+                          f"{{title}}: {model}, seed {seed} (setpoint vs offboardd vs the vehicle's own controller)")
+
+
+def plot_scenarios(flights: dict[str, Flight], scen: dict[str, str], prefix: str, t_label: str, ref: str, suptitle: str) -> list[str]:
+    """One PNG per scenario (``{prefix}_{tag}.png``): the track (or the stepped axis, or the error
+    in the plane) and the distance to the reference, truth and estimate, of each controller."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -454,80 +461,49 @@ def plot(model: str, seed: int, flights: dict[str, Flight]) -> list[str]:
     os.makedirs(B.FIG_DIR, exist_ok=True)
     paths = []
     colors = {"offboardd": "tab:blue", "px4": "tab:orange"}
-    for tag, title in SCEN.items():
+    for tag, title in scen.items():
         fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+        ref_drawn = False  # the reference is the same for every controller: drawn once
         for name, fl in flights.items():
             rows = fl.seg(tag)
             if not rows:
                 continue
             t = [r["t"] for r in rows]
+            axis = 0 if tag == "step_h" else 2 if tag in ("step_v", "payload") else None
             if tag in ("circle", "eight"):
                 ax1.plot([r["pos"][1] for r in rows], [r["pos"][0] for r in rows], color=colors[name], label=f"{name} (truth)")
-                if name == "offboardd":
-                    ax1.plot([r["sp"][1] for r in rows], [r["sp"][0] for r in rows], "k--", label="setpoint")
+                if not ref_drawn:
+                    ax1.plot([r["sp"][1] for r in rows], [r["sp"][0] for r in rows], "k--", lw=0.8, label=ref)
                 ax1.set_xlabel("east (m)")
                 ax1.set_ylabel("north (m)")
                 ax1.set_aspect("equal", "datalim")
+            elif axis is not None:
+                sgn = -1.0 if axis == 2 else 1.0
+                ax1.plot(t, [sgn * r["pos"][axis] for r in rows], color=colors[name], label=f"{name} (truth)")
+                ax1.plot(t, [sgn * r["est"][axis] for r in rows], color=colors[name], alpha=0.4, lw=0.8, label=f"{name} (estimate)")
+                if not ref_drawn:
+                    ax1.plot(t, [sgn * r["sp"][axis] for r in rows], "k--", lw=0.8, label=ref)
+                ax1.set_xlabel(t_label)
+                ax1.set_ylabel("north (m)" if axis == 0 else "altitude -D (m)")
             else:
-                axis = 0 if tag in ("step_h",) else 2 if tag in ("step_v", "payload") else None
-                if axis is not None:
-                    sgn = -1.0 if axis == 2 else 1.0
-                    ax1.plot(t, [sgn * r["pos"][axis] for r in rows], color=colors[name], label=f"{name} (truth)")
-                    ax1.plot(t, [sgn * r["est"][axis] for r in rows], color=colors[name], alpha=0.4, lw=0.8, label=f"{name} (estimate)")
-                    if name == "offboardd":
-                        ax1.plot(t, [sgn * r["sp"][axis] for r in rows], "k--", label="setpoint")
-                    ax1.set_ylabel("north (m)" if axis == 0 else "altitude -D (m)")
-                else:
-                    ax1.plot([r["pos"][1] - r["sp"][1] for r in rows], [r["pos"][0] - r["sp"][0] for r in rows], color=colors[name], label=f"{name} (truth)")
-                    ax1.set_xlabel("east error (m)")
-                    ax1.set_ylabel("north error (m)")
-                    ax1.set_aspect("equal", "datalim")
-                if axis is not None:
-                    ax1.set_xlabel("t (s)")
+                ax1.plot([r["pos"][1] - r["sp"][1] for r in rows], [r["pos"][0] - r["sp"][0] for r in rows], color=colors[name], label=f"{name} (truth)")
+                ax1.set_xlabel("east error (m)")
+                ax1.set_ylabel("north error (m)")
+                ax1.set_aspect("equal", "datalim")
+            ref_drawn = True
             ax2.plot(t, [norm(r["pos"], r["sp"]) for r in rows], color=colors[name], label=f"{name} vs truth")
             ax2.plot(t, [norm(r["est"], r["sp"]) for r in rows], color=colors[name], alpha=0.4, lw=0.8, label=f"{name} vs estimate")
-        ax2.set_xlabel("t (s)")
-        ax2.set_ylabel("|position - setpoint| (m)")
+        ax2.set_xlabel(t_label)
+        ax2.set_ylabel(f"|position - {ref}| (m)")
         ax1.legend(fontsize=7)
         ax2.legend(fontsize=7)
-        fig.suptitle(f"{title}: {model}, seed {seed} (setpoint vs offboardd vs the vehicle's own controller)")
+        fig.suptitle(suptitle.format(title=title))
         fig.tight_layout()
-        path = os.path.join(B.FIG_DIR, f"fq_{model}_{tag}.png")
+        path = os.path.join(B.FIG_DIR, f"{prefix}_{tag}.png")
         fig.savefig(path, dpi=80)
         plt.close(fig)
         paths.append(path)
     return paths
-
-
-# ------------------------------------------------------------------ report
-ROWS = [("hover_rms_m", "hover RMS (m)"), ("hover_max_m", "hover max (m)"),
-        ("step_h_rise_s", "5 m step rise (s)"), ("step_h_overshoot_pct", "5 m step overshoot (%)"), ("step_h_settle_s", "5 m step 2 % settling (s)"),
-        ("step_v_rise_s", "3 m climb rise (s)"), ("step_v_overshoot_pct", "3 m climb overshoot (%)"), ("step_v_settle_s", "3 m climb 2 % settling (s)"),
-        ("circle_rms_m", "circle RMS (m)"), ("circle_max_m", "circle max (m)"), ("eight_rms_m", "eight RMS (m)"), ("eight_max_m", "eight max (m)"),
-        ("wind_rms_m", "wind RMS (m)"), ("wind_max_m", "wind max (m)"),
-        ("payload_dip_m", "payload altitude dip (m)"), ("payload_recovery_s", "payload recovery (s)"),
-        ("failsafe_max_dev_m", "failsafe max deviation (m)"), ("failsafe_end_dev_m", "failsafe final offset (m)")]
-TRACKING = ("hover_rms_m", "circle_rms_m", "eight_rms_m", "wind_rms_m")
-ERRORS = TRACKING + ("hover_max_m", "circle_max_m", "eight_max_m", "wind_max_m", "payload_dip_m", "failsafe_max_dev_m")
-WHY = {
-    "hover": "In a still hover both controllers sit on the estimate (compare the estimate columns); the truth figure "
-             "is the estimator's own wander, which differs between the two vehicles (same seed, different timing), so "
-             "it only averages out over seeds.",
-    "circle": "Both get the same position, velocity and acceleration (the centripetal v^2/r = 1.33 m/s^2) fed "
-              "forward; what the vehicle's own controller still lags by is the rotor drag (a velocity-proportional "
-              "force it does not model), which the law's drag term (OFB_DRAG_XY) feeds forward.",
-    "eight": "As for the circle, with larger and changing accelerations on the turns.",
-    "wind": "Both hold against the wind with their velocity integrators; the window starts a fixed time after the "
-            "wind comes on, so the figure is mostly how fast the integrator winds up.",
-    "payload_dip": "The law's hover-thrust estimate and vertical integrator take up the extra weight more slowly than "
-                   "the vehicle's own (see the hover-thrust estimate error 5 s after the change).",
-    "failsafe_max_dev": "Not the same event for both: for offboardd the vehicle stops sending position, the daemon "
-                        "detects it (position_stale, 0.3 s) and hands over to Hold, where PX4's position controller "
-                        "starts cold (no integrator state); for px4 the setpoint stream stops and PX4, already "
-                        "flying its own warm controller, switches to Hold after COM_OF_LOSS_T. The extra deviation "
-                        "comes from that hand-over (0.3 s flown on the last position, then PX4's Hold starting cold), "
-                        "not from tracking.",
-}
 
 
 def mean(v: list[float]) -> float:
@@ -851,57 +827,8 @@ def main_px4(args: argparse.Namespace) -> int:
 
 
 def plot_px4(flights: dict[str, Flight]) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    os.makedirs(B.FIG_DIR, exist_ok=True)
-    paths = []
-    colors = {"offboardd": "tab:blue", "px4": "tab:orange"}
-    for tag, title in PX4_SCEN.items():
-        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-        ref_drawn = False
-        for name, fl in flights.items():
-            rows = fl.seg(tag)
-            if not rows:
-                continue
-            t = [r["t"] for r in rows]
-            if tag in ("circle", "eight"):
-                ax1.plot([r["pos"][1] for r in rows], [r["pos"][0] for r in rows], color=colors[name], label=f"{name} (truth)")
-                if not ref_drawn:
-                    ax1.plot([r["sp"][1] for r in rows], [r["sp"][0] for r in rows], "k--", lw=0.8, label="reference")
-                ax1.set_xlabel("east (m)")
-                ax1.set_ylabel("north (m)")
-                ax1.set_aspect("equal", "datalim")
-            elif tag in ("step_h", "step_v", "payload"):
-                axis = 0 if tag == "step_h" else 2
-                sgn = -1.0 if axis == 2 else 1.0
-                ax1.plot(t, [sgn * r["pos"][axis] for r in rows], color=colors[name], label=f"{name} (truth)")
-                ax1.plot(t, [sgn * r["est"][axis] for r in rows], color=colors[name], alpha=0.4, lw=0.8, label=f"{name} (estimate)")
-                if not ref_drawn:
-                    ax1.plot(t, [sgn * r["sp"][axis] for r in rows], "k--", lw=0.8, label="reference")
-                ax1.set_xlabel("t (s, PX4 sim time)")
-                ax1.set_ylabel("north (m)" if axis == 0 else "altitude -D (m)")
-            else:
-                ax1.plot([r["pos"][1] - r["sp"][1] for r in rows], [r["pos"][0] - r["sp"][0] for r in rows], color=colors[name], label=f"{name} (truth)")
-                ax1.set_xlabel("east error (m)")
-                ax1.set_ylabel("north error (m)")
-                ax1.set_aspect("equal", "datalim")
-            ref_drawn = True
-            ax2.plot(t, [norm(r["pos"], r["sp"]) for r in rows], color=colors[name], label=f"{name} vs truth")
-            ax2.plot(t, [norm(r["est"], r["sp"]) for r in rows], color=colors[name], alpha=0.4, lw=0.8, label=f"{name} vs estimate")
-        ax2.set_xlabel("t (s, PX4 sim time)")
-        ax2.set_ylabel("|position - reference| (m)")
-        ax1.legend(fontsize=7)
-        ax2.legend(fontsize=7)
-        fig.suptitle(f"{title}: real PX4 SITL (SIH), ground truth: offboardd vs PX4's own position controller")
-        fig.tight_layout()
-        path = os.path.join(B.FIG_DIR, f"px4_{tag}.png")
-        fig.savefig(path, dpi=80)
-        plt.close(fig)
-        paths.append(path)
-    return paths
+    return plot_scenarios(flights, PX4_SCEN, "px4", "t (s, PX4 sim time)", "reference",
+                          "{title}: real PX4 SITL (SIH), ground truth: offboardd vs PX4's own position controller")
 
 
 def main() -> int:
