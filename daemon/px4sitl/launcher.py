@@ -9,7 +9,9 @@ Instance numbers 0..9 are PX4's multi-vehicle convention (ports 14540+N, 19410+N
 taken only while we hold its lock file (``fcntl.flock``) AND PX4's ports for it are free, so test
 processes, benches and a developer's hand-started PX4 never share an instance. Every wait is
 bounded; ``close()`` stops PX4's whole process group, reaps it, releases the instance and removes
-the working dir unless asked to keep it (a failed test keeps its log).
+the working dir unless asked to keep it (a failed test keeps its log). A kept working dir is moved
+to ``keep_in`` when one is given (the test tier: pytest's tmp_path, which outlives the run's temp
+dir), so the person after a failed run finds it where the failure report says.
 """
 
 from __future__ import annotations
@@ -18,7 +20,6 @@ import fcntl
 import os
 import re
 import shutil
-import signal
 import socket
 import subprocess
 import tempfile
@@ -26,6 +27,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
+
+from daemon.procgroup import stop_group
 
 from .ground_truth import GroundTruth
 
@@ -135,7 +138,7 @@ class Px4Sitl:
     """A running PX4 SITL instance with its ground-truth reader."""
 
     def __init__(self, proc: subprocess.Popen[bytes], instance: int, lock_fd: int, workdir: Path,
-                 owns_workdir: bool) -> None:
+                 owns_workdir: bool, keep_in: Path | None = None) -> None:
         self.proc = proc
         self.instance = instance
         self.ports = Ports(instance)
@@ -144,6 +147,8 @@ class Px4Sitl:
         self._lock_fd: int | None = lock_fd
         self._owns_workdir = owns_workdir
         self.keep_workdir = False
+        self.keep_in = keep_in  # where a kept working dir goes once PX4 is stopped (None: stays)
+        self._closed = False
         self.boot_params: dict[str, float | int] = {}
         # Why this instance must not be reused (a test changed it beyond what a landing undoes:
         # a parameter, a drained battery, a failure); None while it is clean.
@@ -221,21 +226,42 @@ class Px4Sitl:
             raise Px4Error(f"param {name} not found: {out.strip()}")
         return m.group(1)
 
+    def keep(self, dest_dir: Path) -> Path:
+        """Stop PX4 now and keep its working dir (log, ULog, parameters) in ``dest_dir``;
+        returns where it is."""
+        self.keep_workdir = True
+        self.keep_in = Path(dest_dir)
+        self.close()
+        return self.workdir
+
     def close(self) -> None:
+        if self._closed:  # stopped already (kept by a failed test): the pid may be reused by now
+            return
+        self._closed = True
         try:
             self.truth.close()
         finally:
-            _stop_group(self.proc)
+            stop_group(self.proc, term_timeout_s=10.0)
             if self._lock_fd is not None:
                 os.close(self._lock_fd)  # releases the flock
                 self._lock_fd = None
             if self._owns_workdir and not self.keep_workdir:
                 shutil.rmtree(self.workdir, ignore_errors=True)
+            elif self._owns_workdir and self.keep_in is not None and self.workdir.parent != self.keep_in:
+                self._move_workdir(self.keep_in)
             # PX4's posix server socket for this instance, should PX4 not have removed it
             try:
                 os.unlink(f"/tmp/px4-sock-{self.instance}")
             except OSError:
                 pass
+
+    def _move_workdir(self, dest_dir: Path) -> None:
+        try:
+            dest_dir.mkdir(parents=True, exist_ok=True)
+            moved = Path(shutil.move(str(self.workdir), str(dest_dir / self.workdir.name)))
+        except OSError:
+            return  # left where it was: the report names that path
+        self.workdir, self.log_path = moved, moved / "px4.log"
 
     def __enter__(self) -> "Px4Sitl":
         return self
@@ -244,33 +270,15 @@ class Px4Sitl:
         self.close()
 
 
-def _stop_group(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGTERM)
-        except ProcessLookupError:
-            pass
-        try:
-            proc.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            pass
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    try:
-        proc.wait(timeout=5.0)
-    except subprocess.TimeoutExpired:
-        pass
-
-
 def start_px4(params: Mapping[str, float | int] | None = None, *, run_sh: Path | None = None,
               workdir: Path | None = None, wait_armable: bool = True, gt_rate_hz: int = 100,
-              preferred_instance: int | None = None, heartbeat_rate_hz: int = 20) -> Px4Sitl:
+              preferred_instance: int | None = None, heartbeat_rate_hz: int = 20,
+              keep_in: Path | None = None) -> Px4Sitl:
     """Start PX4 SITL on a free instance and wait until it is up (and armable, by default:
     commander's "Ready for takeoff!"). PX4's HEARTBEAT on the ground-truth link (its reported
     mode, ``Truth.mode``) is raised to ``heartbeat_rate_hz`` (PX4: 1 Hz), so a mode change is seen
-    within 1/rate s; the onboard link the daemon uses is untouched. Raises Px4Error with the log tail when it does not come up."""
+    within 1/rate s; the onboard link the daemon uses is untouched. Raises Px4Error with the log tail when it does not come up
+    (its working dir kept, in ``keep_in`` when given, and named in the error)."""
     exe = run_sh or find_run_sh()
     if exe is None:
         raise Px4Error(HOW_TO_GET)
@@ -289,7 +297,7 @@ def start_px4(params: Mapping[str, float | int] | None = None, *, run_sh: Path |
     except BaseException:
         os.close(lock_fd)
         raise
-    px4 = Px4Sitl(proc, instance, lock_fd, wd, owns)
+    px4 = Px4Sitl(proc, instance, lock_fd, wd, owns, keep_in=Path(keep_in) if keep_in is not None else None)
     px4.boot_params = dict(params or {})
     try:
         px4.wait_log(re.escape(READY_LINE))
@@ -300,6 +308,10 @@ def start_px4(params: Mapping[str, float | int] | None = None, *, run_sh: Path |
         if wait_armable:
             px4.wait_log(re.escape(ARMABLE_LINE))
         px4.truth.truth()  # ground truth flows
+    except Px4Error as exc:
+        px4.keep_workdir = True
+        px4.close()
+        raise Px4Error(f"{exc}\nPX4 working dir kept: {px4.workdir}") from exc
     except BaseException:
         px4.keep_workdir = True
         px4.close()

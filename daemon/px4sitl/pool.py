@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from pathlib import Path
 from typing import Mapping
 
 from .launcher import Px4Error, Px4Sitl, start_px4
@@ -16,8 +17,9 @@ START_MODE = "AUTO_LOITER"
 
 
 class Px4Pool:
-    def __init__(self, params: Mapping[str, float | int]) -> None:
+    def __init__(self, params: Mapping[str, float | int], keep_in: Path | None = None) -> None:
         self.params = dict(params)
+        self.keep_in = keep_in  # where a PX4 that failed to start keeps its working dir
         self.px4: Px4Sitl | None = None
         self.starts = 0
         self.ground_alt_m: float | None = None
@@ -25,7 +27,7 @@ class Px4Pool:
 
     def _start(self) -> Px4Sitl:
         self.close()
-        px4 = start_px4(params=self.params)
+        px4 = start_px4(params=self.params, keep_in=self.keep_in)
         self.starts += 1
         self.px4 = px4
         self.ground_alt_m = px4.truth.truth().alt_m

@@ -20,13 +20,14 @@ import json
 import os
 import random
 import select
-import signal
 import socket
 import subprocess
 import sys
 import tempfile
 import time
 from typing import Any, Callable, Iterable, Mapping
+
+from daemon.procgroup import stop_group
 
 READY_TIMEOUT_S = 30.0  # wall time for the process to import and bind (slow shared machine)
 REQUEST_TIMEOUT_S = 10.0
@@ -209,25 +210,7 @@ class SimHandle:
 
 
 def _kill_group(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGTERM)
-        except ProcessLookupError:
-            pass
-        try:
-            proc.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            pass
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)  # anything left in the group
-    except (ProcessLookupError, PermissionError):
-        pass
-    try:
-        proc.wait(timeout=5.0)
-    except subprocess.TimeoutExpired:
-        pass
-    if proc.stdout:
-        proc.stdout.close()
+    stop_group(proc, term_timeout_s=5.0)
 
 
 def start_sim(model: str = "sihsim_quadx", seed: int = 0, instant: bool = True,

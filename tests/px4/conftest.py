@@ -17,7 +17,9 @@ and log in the test's tmp dir; every daemon it started is killed at the end.
 Where PX4 is absent the tier is left out (deselected) and the run ends with the one line
 ``px4 tier skipped: <launcher.HOW_TO_GET>`` (tests/conftest.py); with ``OFFBOARDD_REQUIRE_PX4=1``
 (``.ci/run`` sets it) an absent PX4 is an error instead, so CI cannot pass without the tier.
-A failed test keeps PX4's working dir and reports its log path and tail.
+A failed test stops its PX4 and keeps PX4's working dir in the test's ``tmp_path`` (pytest's
+basetemp when the test has none), which outlives the run's temp dir: the report names the path
+and shows the log tail. A PX4 that fails to start keeps its dir in the basetemp, named in the error.
 """
 
 from __future__ import annotations
@@ -60,16 +62,20 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[Any]) -> 
     px4: Px4Sitl | None = getattr(item, "_px4", None)
     if px4 is None or not rep.failed:
         return
-    # Keep PX4's working dir (log, ULog) and drop the instance: it may be in any state now.
-    px4.keep_workdir = True
+    # Drop the instance (it may be in any state now) and keep its working dir (log, ULog) where
+    # the person reading this finds it after the run: the run's temp dir is emptied at its end.
     px4.mark_dirty(f"test failed: {item.nodeid}")
+    dest = item.funcargs.get("tmp_path") if hasattr(item, "funcargs") else None
+    if dest is None:
+        dest = item.config._tmp_path_factory.getbasetemp()
+    px4.keep(Path(dest))
     rep.sections.append((f"PX4 SITL instance {px4.instance}",
                          f"log kept: {px4.log_path} (working dir {px4.workdir})\n{px4.log_tail(60)}"))
 
 
 @pytest.fixture(scope="session")
-def _px4_pool() -> Iterator[Px4Pool]:
-    pool = Px4Pool(DEFAULT_PARAMS)
+def _px4_pool(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Px4Pool]:
+    pool = Px4Pool(DEFAULT_PARAMS, keep_in=tmp_path_factory.getbasetemp())
     yield pool
     pool.close()
 
