@@ -63,21 +63,27 @@ def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp
     tr = px4.truth.truth()
     assert abs(dist_xy(tr.pos_ned, t0.pos_ned) - math.hypot(4, 2)) < EKF_XY_SLACK_M, "goto: truth did not fly ~4.5 m"
 
-    # waypoints: a 3 m leg south-west and back, then the last point is where it stops
+    # waypoints: 6 m west, then back to the take-off point, where it stops. The first point is
+    # 5.4 m off the straight line from here to the last one, so a flight that skipped it
+    # (straight home) cannot pass the check below (bound 2 m).
+    first_est = (n0 + 4.0, e0 - 4.0)
     wp = tmp_path / "wp.yaml"
-    wp.write_text(f"points:\n  - [{n0 + 1:.2f}, {e0 - 1:.2f}, -3]\n  - [{n0:.2f}, {e0:.2f}, -3.5]\n"
+    wp.write_text(f"points:\n  - [{first_est[0]:.2f}, {first_est[1]:.2f}, -3]\n  - [{n0:.2f}, {e0:.2f}, -3.5]\n"
                   "cruise_speed_m_s: 2.0\nacceptance_radius_m: 0.5\n")
-    r = d.cli("waypoints", str(wp))
-    assert r.returncode == 0, r.stdout + r.stderr
-    with px4.truth.record() as wp_track:
+    st, tr = d.status(), px4.truth.truth()  # the estimate's frame against the truth's, now
+    first = (first_est[0] - (st["position_ned"][0] - tr.pos_ned[0]), first_est[1] - (st["position_ned"][1] - tr.pos_ned[1]))
+    with px4.truth.record() as wp_track:  # from before the command: the ctl waits until it arrived
+        r = d.cli("waypoints", str(wp))
+        assert r.returncode == 0 and r.stdout.startswith("ok waypoints: arrived at point 2 of 2"), r.stdout + r.stderr
         d.wait_status(lambda s: (s.get("setpoint") or {}).get("kind") == "waypoints"
-                      and (s.get("setpoint") or {}).get("auto_done") is True, 40.0, "waypoints done")
+                      and (s.get("setpoint") or {}).get("auto_done") is True, 60.0, "waypoints done")
         settled_at(px4, d, n0, e0, 20.0, "waypoints: last point")
-    # the truth passed near the first point on the way (it went there, not straight back)
-    first = (t_ground.pos_ned[0] + 1.0, t_ground.pos_ned[1] - 1.0)
-    # the daemon switches at acceptance_radius_m (0.5) in its estimate, which is up to the EKF's
-    # slack off the truth (a clean-clone CI run saw 1.87 m against a bound of 1.5)
-    assert min(dist_xy(s.pos_ned, (*first, 0)) for s in wp_track) < 0.5 + EKF_XY_SLACK_M
+    # the truth went to the first point (not straight back): the daemon switches at
+    # acceptance_radius_m (0.5) in its estimate, which drifts up to the EKF's slack off the truth
+    # during the legs (a clean-clone CI run saw 1.87 m); the straight line home is 5.4 m off it
+    passed = min(dist_xy(s.pos_ned, (*first, 0)) for s in wp_track)
+    print(f"waypoints: the truth passed {passed:.2f} m from the first point (bound {0.5 + EKF_XY_SLACK_M} m; straight home: 5.4 m)")
+    assert passed < 0.5 + EKF_XY_SLACK_M, f"waypoints: the truth passed {passed:.2f} m from the first point (skipped it?)"
 
     # velocity 1 m/s north for 3 s (the real command line), renewed by nobody: it moves north, and
     # a hold over the socket before its time to live runs out keeps the daemon engaged
