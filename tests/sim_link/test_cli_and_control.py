@@ -89,7 +89,7 @@ def test_control_channel_rejects_bad_requests_and_changes_nothing() -> None:
         # nothing changed
         assert sim.control.get_param("MPC_XY_P") == pytest.approx(0.95)
         st = sim.control.status()["links"]["onboard"]["faults"]
-        assert st == {"drop": False, "delay_s": 0.0, "loss_pct": 0.0, "loss_pattern": None, "heartbeats": True, "position_stream": "normal"}
+        assert st == {"drop": False, "delay_s": 0.0, "loss_pct": 0.0, "loss_pattern": None, "heartbeats": True, "health": True, "position_stream": "normal"}
         assert sim.control.truth()["rc"]["connected"] is False
         s.close()
 
