@@ -85,7 +85,13 @@ def test_commands_report_their_outcomes_and_the_ground_station_hears_the_daemon(
             first.kill()
             first.wait(5)
     assert first.returncode == 1 and "goto failed: superseded by command 4 (goto)" in err, (first.returncode, out, err)
-    # the goto that replaced it, replaced in turn by one waited for, as JSON (same target)
+    # the goto that replaced it arrives (nobody waits for it: asked over the socket) ...
+    end = time.monotonic() + 120
+    while (b := d.ctl("outcome", id=4)["state"])["outcome"] == "pending":
+        assert time.monotonic() < end, b
+        time.sleep(0.1)
+    assert b["outcome"] == "succeeded" and b["reason"] == "arrived at (3, 0, -3)", b
+    # ... and a goto there again, waited for, as JSON
     r = ctl(d, "goto", "3", "0", "-3", "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
@@ -95,7 +101,7 @@ def test_commands_report_their_outcomes_and_the_ground_station_hears_the_daemon(
 
     st = json.loads(ctl(d, "status", "--json").stdout)
     assert st["last_failed"] is not None and st["last_failed"]["cmd"] == "goto", st["last_failed"]
-    assert st["last_failed"]["id"] == 4 and st["last_failed"]["reason"] == "superseded by command 5 (goto)", st["last_failed"]
+    assert st["last_failed"]["id"] == 3 and st["last_failed"]["reason"] == "superseded by command 4 (goto)", st["last_failed"]
 
     r = ctl(d, "release")
     assert r.returncode == 0 and r.stdout.startswith("ok release: released: PX4 in Hold"), (r.stdout, r.stderr)
