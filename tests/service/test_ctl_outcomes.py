@@ -96,8 +96,9 @@ def test_commands_report_their_outcomes_and_the_ground_station_hears_the_daemon(
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert res["ok"] is True and res["outcome"] == "succeeded" and res["reason"] == "arrived at (3, 0, -3)" and res["id"] == 5, res
-    tr = sim.control.truth()
-    assert math.hypot(tr["pos_ned"][0] - 3.0, tr["pos_ned"][1]) < 1.5  # the estimate wanders; truth is near
+    # "arrived" is the estimate within the acceptance radius, maybe still moving (an overshoot):
+    # the truth settles near (the estimate wanders), judged on the sim's clock
+    sim.control.wait_for(lambda t: math.hypot(t["pos_ned"][0] - 3.0, t["pos_ned"][1]) < 1.5 and math.hypot(*t["vel_ned"][:2]) < 0.3, 20.0)
 
     st = json.loads(ctl(d, "status", "--json").stdout)
     assert st["last_failed"] is not None and st["last_failed"]["cmd"] == "goto", st["last_failed"]
