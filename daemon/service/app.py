@@ -219,6 +219,7 @@ class App:
         self._gcs_budget = N.Budget()
         self._ground = GroundContactState()  # the daemon's land: PX4's ground-contact stage
         self._ground_t = -math.inf  # law output time the stage was last stepped on
+        self._ground_vt = -math.inf  # vehicle time (estimate timestamp) of that step
 
     # ------------------------------------------------------------------ lifecycle
     async def run(self) -> int:
@@ -476,17 +477,21 @@ class App:
         output): from then on idle thrust until the vehicle disarms or the task changes."""
         src = self.source
         if src is None or src.kind != "land" or self.sv.mode != Mode.AUTO or state is None:
-            self._ground, self._ground_t = GroundContactState(), -math.inf
+            self._ground, self._ground_t, self._ground_vt = GroundContactState(), -math.inf, -math.inf
             return False
         if out is self._out_fresh and self._law_mono == self._ground_t:
             return self._ground.contact
         p = self.controller.params
-        dt = max(0.0, self._law_mono - self._ground_t) if math.isfinite(self._ground_t) else 0.0
-        self._ground_t = self._law_mono
+        # Time on the vehicle's clock (the estimates' own timestamps), like PX4's land detector:
+        # the wall time between two law runs shrinks or stretches with the host's load. A gap is
+        # counted up to 0.25 s (missed samples: the condition is only seen at both ends).
+        vt = state.t_s
+        dt = vt - self._ground_vt if math.isfinite(self._ground_vt) and math.isfinite(vt) else 0.0
+        self._ground_t, self._ground_vt = self._law_mono, vt
         v = np.asarray(state.vel_ned, dtype=float).tolist()
         was = self._ground.contact
-        self._ground = ground_contact_step(self._ground, float(np.asarray(out.vel_sp_ned)[2]), (v[0], v[1], v[2]), min(dt, 0.1),
-                                           p.land_speed, p.lnd_z_vel_max, p.lnd_xy_vel_max)
+        self._ground = ground_contact_step(self._ground, float(np.asarray(out.vel_sp_ned)[2]), (v[0], v[1], v[2]),
+                                           min(max(dt, 0.0), 0.25), p.land_speed, p.lnd_z_vel_max, p.lnd_xy_vel_max)
         if self._ground.contact and not was:
             log.info("land_ground_contact", action="idle thrust", thrust=LAND_IDLE_THRUST, after_s=round(self._ground.since_s, 3))
         return self._ground.contact

@@ -46,12 +46,31 @@ def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp
     tr = takeoff(px4, d, 3.0)
     assert dist_xy(tr.pos_ned, t_ground.pos_ned) < 1.0, "take-off drifted sideways"
 
-    # hover: 5 s of PX4 time in OFFBOARD, within a metre (truth) of where it settled
+    # hover: 5 s of PX4 time in OFFBOARD. The altitude hold is judged in the estimate the daemon
+    # flies (within 0.3 m of its setpoint); the truth only within the EKF's height slack of the
+    # target: right after a take-off PX4's EKF height is still settling, and the truth was seen
+    # to climb 1.1-1.3 m in these 5 s while the estimate held 3 m (4 of 7 runs, 2026-12-17).
+    # The take-off is judged done a little short of the target (PX4's NAV_MC_ALT_RAD-like
+    # acceptance; on PX4 the estimate was 0.48 m short and closed it in ~3 s): hover from settled.
+    def settled(s_: dict) -> bool:
+        sp_ = (s_.get("setpoint") or {}).get("pos_sp_ned")
+        return bool(s_.get("position_ned") and sp_ and math.isfinite(sp_[2]) and abs(s_["position_ned"][2] - sp_[2]) < 0.15
+                    and abs(s_["velocity_ned"][2]) < 0.2)
+    d.wait_status(settled, 20.0, "settled at the take-off altitude (estimate)")
+    tr = px4.truth.truth()
+    est_dz: list[float] = []
     with px4.truth.record() as hover:
-        px4.truth.sleep_sim(5.0)
+        t_end = px4.truth.truth().t_s + 5.0
+        while px4.truth.truth().t_s < t_end:
+            s_ = d.status()
+            sp = (s_.get("setpoint") or {}).get("pos_sp_ned")
+            if s_.get("position_ned") and sp and math.isfinite(sp[2]):
+                est_dz.append(abs(s_["position_ned"][2] - sp[2]))
+            px4.truth.sleep_sim(0.2)
     assert all(s.mode == "OFFBOARD" and s.armed for s in hover)
     assert max(dist_xy(s.pos_ned, tr.pos_ned) for s in hover) < EKF_XY_SLACK_M
-    assert max(abs(s.alt_m - tr.alt_m) for s in hover) < 0.8
+    assert len(est_dz) >= 5 and max(est_dz) < 0.3, f"altitude hold in the estimate: {est_dz}"
+    assert max(abs(s.alt_m - ground - 3.0) for s in hover) < EKF_HEIGHT_SLACK_M + 0.5
 
     # goto 4 m north, 2 m east of the take-off point, 4 m up (the daemon's local NED = PX4's)
     st = d.status()
