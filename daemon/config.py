@@ -122,7 +122,7 @@ class FailsafeConfig:
     tilt_max_deg: float = _f(60.0, "measured tilt beyond this -> failsafe", 5.0, 90.0)
     battery_land_pct: float = _f(15.0, "battery below this -> land (0 = off)", 0.0, 100.0)
     link_lost_s: float = _f(3.0, "no heartbeat from the autopilot this long -> failsafe", 0.5, 60.0)
-    link_latency_max_s: float = _f(0.15, "link round trip (TIMESYNC) above this on 3 answers in a row -> failsafe (0 = off)", 0.0, 5.0)
+    link_latency_max_s: float = _f(0.15, "link round trip (PING) above this on 3 answers in a row -> failsafe (0 = off)", 0.0, 5.0)
     rc_lost_s: float = _f(0.5, "RC lost this long while flying a stick mode -> failsafe", 0.05, 30.0)
     geofence: GeofenceConfig = field(default_factory=GeofenceConfig, metadata={"doc": "geofence box"})
 

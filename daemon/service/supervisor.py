@@ -73,7 +73,7 @@ class Limits:
     tilt_max_deg: float | None = 60.0
     battery_land_pct: float | None = 15.0
     link_lost_s: float | None = 1.5
-    link_latency_max_s: float | None = 0.15  # round trip measured with TIMESYNC
+    link_latency_max_s: float | None = 0.15  # round trip measured with PING
     rc_lost_s: float | None = 0.5
     geofence_north_m: tuple[float, float] | None = None
     geofence_east_m: tuple[float, float] | None = None
@@ -97,7 +97,7 @@ class Observation:
     att_age_s: float = math.inf
     att_valid: bool = True  # the attitude sample is a rotation (finite unit quaternion)
     link_age_s: float = math.inf  # since the last heartbeat
-    link_rtt_s: float = math.nan  # round trip, least of the last 3 TIMESYNC answers (NaN: not measured)
+    link_rtt_s: float = math.nan  # round trip, least of the last 3 PING answers (NaN: not measured)
     reset_jump_m: float = 0.0  # size of an estimator reset seen this tick
     estimate_jump_m: float = 0.0  # position change the velocity does not explain, without a reset counter change
     tilt_deg: float = 0.0

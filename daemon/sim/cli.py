@@ -135,8 +135,11 @@ def build(args: argparse.Namespace, log: Any) -> tuple[Any, dict[str, int]]:
     target = args.mavlink_port if args.mavlink_port is not None else 14540 + n
     bind = args.mavlink_bind_port if args.mavlink_bind_port is not None else 14580 + n
     rng = random.Random(args.seed + 104729)
+    sysid = params.i("MAV_SYS_ID")  # PX4 reads it once at boot
+    if not 1 <= sysid <= 250:
+        raise ValueError(f"--param MAV_SYS_ID={sysid}: a MAVLink system id is 1..250")
     try:
-        onboard = ml.MavlinkLink("onboard", (host, bind), (host, target), ml.ONBOARD_RATES_HZ, rng)
+        onboard = ml.MavlinkLink("onboard", (host, bind), (host, target), ml.ONBOARD_RATES_HZ, rng, sysid=sysid)
     except OSError as exc:
         raise ValueError(f"onboard link: cannot bind 127.0.0.1:{bind}: {exc.strerror}") from None
     ap.add_link(onboard)
@@ -145,7 +148,7 @@ def build(args: argparse.Namespace, log: Any) -> tuple[Any, dict[str, int]]:
         gtarget = args.gcs_port if args.gcs_port is not None else 14550
         gbind = args.gcs_bind_port if args.gcs_bind_port is not None else 18570 + n
         try:
-            gcs = ml.MavlinkLink("gcs", (host, gbind), (host, gtarget), ml.GCS_RATES_HZ, rng)
+            gcs = ml.MavlinkLink("gcs", (host, gbind), (host, gtarget), ml.GCS_RATES_HZ, rng, sysid=sysid)
         except OSError as exc:
             raise ValueError(f"gcs link: cannot bind 127.0.0.1:{gbind}: {exc.strerror}") from None
         ap.add_link(gcs)

@@ -7,7 +7,8 @@ peer that spoke to it, and keeps its own message rates (SET_MESSAGE_INTERVAL cha
 link it arrived on).
 
 Encoding and decoding is pymavlink's (generated from the same XML PX4 uses). Every message goes
-in its own datagram, from sysid 1 / compid 1, as PX4 does.
+in its own datagram, from compid 1 of the system id MAV_SYS_ID gives at boot (PX4's default 1;
+PX4 SITL instance N is N + 1), as PX4 does; messages addressed to another system are ignored.
 
 Faults are per link (``LinkFaults``): drop everything, add latency, random packet loss, stop the
 heartbeat, stop or freeze the position messages.
@@ -19,12 +20,14 @@ import heapq
 import math
 import random
 import socket
+import struct
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.generator.mavcrc import x25crc
 
 from daemon.sim import commander as cmdr
 from daemon.sim.commander import Commander, Nav, OffboardSetpoint, nav_from_custom
@@ -233,8 +236,9 @@ class LinkStats:
 class MavlinkLink:
     def __init__(self, name: str, bind: tuple[str, int], target: tuple[str, int],
                  rates_hz: dict[str, float], rng: random.Random,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, sysid: int = 1) -> None:
         self.name = name
+        self.sysid = sysid  # PX4's MAV_SYS_ID (read once at boot)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind(bind)
@@ -245,7 +249,7 @@ class MavlinkLink:
         self.clock = clock
         self.faults = LinkFaults()
         self.stats = LinkStats()
-        self.mav = mavlink.MAVLink(_Writer(self), srcSystem=1, srcComponent=1)
+        self.mav = mavlink.MAVLink(_Writer(self), srcSystem=sysid, srcComponent=1)
         self.mav.robust_parsing = True
         self.streams: dict[str, _Stream] = {}
         for msg_name in ONBOARD_RATES_HZ:
@@ -604,10 +608,32 @@ def _ack(link: MavlinkLink, msg: Any, command: int, result: int) -> None:
     link.send(link.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
 
-def _for_us(msg: Any) -> bool:
+def _for_us(msg: Any, sysid: int) -> bool:
+    """Addressed to this autopilot (system ``sysid``, component 1) or to everyone. PX4 drops a
+    command or setpoint for another system id (mavlink_receiver.cpp: target_system against its
+    MAV_SYS_ID); it also drops most COMMAND_LONGs with target_system 0, which the sim still takes."""
     ts = getattr(msg, "target_system", 0)
     tc = getattr(msg, "target_component", 0)
-    return ts in (0, 1) and tc in (0, 1)
+    return ts in (0, sysid) and tc in (0, 1)
+
+
+def timesync_answer_frame(link: "MavlinkLink", tc1: int, ts1: int) -> bytes:
+    """TIMESYNC answer as PX4 sends it: PX4 fills tc1/ts1 of a ``mavlink_timesync_t`` it never
+    zeroes, so the target_system/target_component extension bytes carry whatever was on the
+    stack: 48 and 0 on PX4 SITL here (2026-12-17, read at the relay: 17-byte payload ending 0x30).
+    MAVSDK drops such an answer (target_system is not its own), which is why the daemon measures
+    its round trip with PING. pymavlink 2.4.50 has no TIMESYNC extension fields, so the frame is
+    built here (MAVLink 2, trailing zero bytes cut, CRC_EXTRA 34)."""
+    payload = struct.pack("<qqBB", tc1, ts1, PX4_TIMESYNC_TARGET_GARBAGE, 0).rstrip(b"\0") or b"\0"
+    seq = link.mav.seq
+    link.mav.seq = (seq + 1) % 256
+    hdr = struct.pack("<BBBBBBB", 0xFD, len(payload), 0, 0, seq, link.sysid, 1) + (111).to_bytes(3, "little")
+    crc = x25crc(hdr[1:] + payload)
+    crc.accumulate(bytes([34]))
+    return hdr + payload + struct.pack("<H", crc.crc)
+
+
+PX4_TIMESYNC_TARGET_GARBAGE = 48  # see timesync_answer_frame
 
 
 def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
@@ -620,11 +646,11 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
     if name == "HEARTBEAT":
         link.peer_seen_t = t
     elif name in ("COMMAND_LONG", "COMMAND_INT"):
-        if not _for_us(msg):
+        if not _for_us(msg, link.sysid):
             return
         _command(v, link, msg)
     elif name == "SET_ATTITUDE_TARGET":
-        if not _for_us(msg):
+        if not _for_us(msg, link.sysid):
             return
         mask = msg.type_mask
         q = None if mask & 128 else np.array(msg.q, dtype=float)
@@ -651,7 +677,7 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
             return
         c.offboard_setpoint(t, OffboardSetpoint("attitude", t, q_ned_frd=q, thrust=thrust, body_rates=rates))
     elif name == "SET_POSITION_TARGET_LOCAL_NED":
-        if not _for_us(msg):
+        if not _for_us(msg, link.sysid):
             return
         if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
             v.statustext(4, f"SET_POSITION_TARGET_LOCAL_NED frame {msg.coordinate_frame} not supported")
@@ -673,10 +699,10 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
         c.offboard_setpoint(t, OffboardSetpoint("position", t, pos_ned=pos, vel_ned=vel, acc_ned=acc,
                                                 yaw_rad=yaw, yaw_rate_rad_s=yaw_rate))
     elif name == "PARAM_REQUEST_LIST":
-        if _for_us(msg):
+        if _for_us(msg, link.sysid):
             link.param_queue = list(range(len(v.params)))
     elif name == "PARAM_REQUEST_READ":
-        if not _for_us(msg):
+        if not _for_us(msg, link.sysid):
             return
         if msg.param_index >= 0:
             send_param(v, link, msg.param_index)
@@ -685,14 +711,14 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
             if pid in v.params:
                 send_param(v, link, v.params.index_of(pid))
     elif name == "PARAM_SET":
-        if not _for_us(msg):
+        if not _for_us(msg, link.sysid):
             return
         p = v.params.set_raw(msg.param_id, msg.param_value)
         if p is not None:
             for lk in v.all_links():  # PX4 announces a change on every link
                 send_param(v, lk, v.params.index_of(p.name))
     elif name == "SET_MODE":
-        if msg.target_system in (0, 1) and msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if msg.target_system in (0, link.sysid) and msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             main = (msg.custom_mode >> 16) & 0xFF
             sub = (msg.custom_mode >> 24) & 0xFF
             nav = nav_from_custom(main, sub)
@@ -700,7 +726,12 @@ def handle(v: Vehicle, link: MavlinkLink, msg: Any) -> None:
                 c.set_mode(t, nav)
     elif name == "TIMESYNC":
         if msg.tc1 == 0:
-            link.send(link.mav.timesync_encode(int(t * 1e9), msg.ts1))
+            link._emit(timesync_answer_frame(link, int(t * 1e9), msg.ts1))
+            link.stats.sent["TIMESYNC"] = link.stats.sent.get("TIMESYNC", 0) + 1
+    elif name == "PING":
+        # PX4's handle_message_ping: a request (target 0/0) goes back unchanged, addressed to its sender
+        if msg.target_system == 0 and msg.target_component == 0:
+            link.send(link.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
     elif name == "MANUAL_CONTROL":
         v.manual_control(msg)
     elif name == "STATUSTEXT" and msg.get_srcComponent() != 1:

@@ -131,7 +131,7 @@ class LinkConfig:
 # Every message PX4 sends is parsed by MAVSDK's receive thread whether anyone subscribed or not
 # (a census of PX4 SITL's onboard link: ~410 messages/s by default), so each one off is CPU saved.
 # The last four are PX4's 10 Hz ones (DISTANCE_SENSOR, POSITION_TARGET_LOCAL_NED,
-# SERVO_OUTPUT_RAW, and its own TIMESYNC requests: our round-trip pings are answered either way).
+# SERVO_OUTPUT_RAW, and its own TIMESYNC requests: our round trips are PINGs, answered either way).
 UNUSED_STREAMS = ((30, "ATTITUDE"), (31, "ATTITUDE_QUATERNION"), (33, "GLOBAL_POSITION_INT"), (105, "HIGHRES_IMU"),
                   (141, "ALTITUDE"), (74, "VFR_HUD"), (83, "ATTITUDE_TARGET"), (24, "GPS_RAW_INT"),
                   (132, "DISTANCE_SENSOR"), (85, "POSITION_TARGET_LOCAL_NED"), (36, "SERVO_OUTPUT_RAW"), (111, "TIMESYNC"))
@@ -214,8 +214,8 @@ class Vehicle:
         self.battery: tm.Latest[float] = tm.Latest()
         self.landed: tm.Latest[str] = tm.Latest()
         self.rc: tm.Latest[dict[str, Any]] = tm.Latest()
-        # TIMESYNC round trips: our request's ts1 (monotonic ns) -> when it was sent
-        self._pings: dict[int, float] = {}
+        # PING round trips: our request's seq -> (its time_usec, when it was sent)
+        self._pings: dict[int, tuple[int, float]] = {}
         self.rtts: collections.deque[tuple[float, float]] = collections.deque(maxlen=RTT_WINDOW)  # (answered at, rtt)
         self._ping_task: asyncio.Task | None = None
         self._rc_lost_since = math.inf
@@ -233,7 +233,7 @@ class Vehicle:
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._sdk = Mavsdk(cfg)
         self._task = asyncio.create_task(self._find_autopilot(), name="vehicle-connect")
-        self._ping_task = asyncio.create_task(self._ping_loop(), name="vehicle-timesync")
+        self._ping_task = asyncio.create_task(self._ping_loop(), name="vehicle-ping")
 
     async def close(self) -> None:
         for task in (self._task, self._ping_task):
@@ -305,7 +305,7 @@ class Vehicle:
         self._md.subscribe_message("ODOMETRY", self._on_odometry)
         self._md.subscribe_message("LOCAL_POSITION_NED", self._on_lpn)
         self._md.subscribe_message("RC_CHANNELS", self._on_rc)
-        self._md.subscribe_message("TIMESYNC", self._on_timesync)
+        self._md.subscribe_message("PING", self._on_ping)
         self._attach_px4_words(system)
         self._tel.subscribe_attitude_quaternion(self._on_att)
         self._tel.subscribe_health(lambda h, _ud: self.health.put(h))
@@ -389,37 +389,54 @@ class Vehicle:
     def _on_rc(self, msg: MavlinkMessage, _ud: Any) -> None:
         self.rc.put(json.loads(msg.fields_json))
 
-    def _on_timesync(self, msg: MavlinkMessage, _ud: Any) -> None:
+    def _on_ping(self, msg: MavlinkMessage, _ud: Any) -> None:
+        """PX4's answer to one of our PINGs: its autopilot (its system id, component 1) sends the
+        request back unchanged but addressed to us (target = our system/component)."""
+        if msg.system_id != self._sysid or msg.component_id != 1:
+            return  # another system or component answering a broadcast ping: not the autopilot's round trip
         f = json.loads(msg.fields_json)
-        if int(f.get("tc1", 0) or 0) == 0:
-            return  # a request (PX4 asks too); only answers to ours are measured
-        sent = self._pings.pop(int(f.get("ts1", -1)), None)
-        if sent is not None:
+        if int(f.get("target_system", 0) or 0) == 0:
+            return  # a request (someone pinging everyone), not an answer
+        seq = int(f.get("seq", -1))
+        sent = self._pings.get(seq)
+        if sent is not None and int(f.get("time_usec", -1)) == sent[0]:
+            del self._pings[seq]
             now = time.monotonic()
-            self.rtts.append((now, now - sent))
+            self.rtts.append((now, now - sent[1]))
 
     def _on_att(self, q: Any, _ud: Any) -> None:
         self.att.put((np.array([q.w, q.x, q.y, q.z]), q.timestamp_us * 1e-6))
 
     # ---- link round trip ----
     async def _ping_loop(self) -> None:
-        """TIMESYNC requests at PING_HZ: PX4 answers each at once with our ts1, so the round trip
-        is measured on the link the setpoints use. A delay below position_stale_s cannot be seen
-        in the samples' arrival ages (they keep arriving, only late)."""
+        """PING requests (target 0/0) at PING_HZ: PX4 answers each at once with our seq and
+        time_usec, addressed to us, so the round trip is measured on the link the setpoints use.
+        A delay below position_stale_s cannot be seen in the samples' arrival ages (they keep
+        arriving, only late).
+
+        Not TIMESYNC (this link used it first): PX4 answers TIMESYNC with a struct it never
+        zeroes (``mavlink_timesync_t rsync;`` in mavlink_timesync.cpp), so the answer's
+        target_system extension byte is stack garbage (48 on PX4 SITL here, 2026-12-17), and
+        MAVSDK 4.1 drops any message whose target_system is neither 0 nor its own system id before
+        MavlinkDirect sees it: no answer ever arrived. PX4's PING answer takes its target from the
+        request's sender (mavlink_receiver.cpp handle_message_ping)."""
+        seq = 0
         while True:
             await asyncio.sleep(1.0 / (PING_HZ if self.fast else STANDBY_PING_HZ))
             md = self._md
             if md is None or not self.connected:
                 continue
             now = time.monotonic()
-            for k in [k for k, t in self._pings.items() if now - t > PING_FORGET_S]:
+            for k in [k for k, (_, t) in self._pings.items() if now - t > PING_FORGET_S]:
                 del self._pings[k]  # lost, or answered later than anything we would act on
-            ts1 = time.monotonic_ns()  # the clock MAVSDK's own timesync uses (steady_clock)
+            seq = seq % 0xFFFFFFFF + 1  # uint32, never 0 (PINGs seen with seq 0 are not ours)
+            t_us = time.monotonic_ns() // 1000
             try:
-                md.send_message(MavlinkMessage("TIMESYNC", 0, 0, self._sysid, 1, json.dumps({"tc1": 0, "ts1": ts1})))
-                self._pings[ts1] = now
+                md.send_message(MavlinkMessage("PING", 0, 0, 0, 0, json.dumps(
+                    {"time_usec": t_us, "seq": seq, "target_system": 0, "target_component": 0})))
+                self._pings[seq] = (t_us, now)
             except Exception as e:  # noqa: BLE001 - a failed ping only means no measurement
-                log.debug("timesync_send_failed", error=repr(e))
+                log.debug("ping_send_failed", error=repr(e))
 
     def last_rtt_s(self) -> float:
         r = self.rtts

@@ -268,7 +268,7 @@ class Snapshot:
     rc_lost_for_s: float
     rc_fields: dict[str, Any] | None
     link_age_s: float
-    link_rtt_s: float = math.nan  # least of the last TIMESYNC round trips (NaN: not measured lately)
+    link_rtt_s: float = math.nan  # least of the last PING round trips (NaN: not measured lately)
     armable: bool = True  # MAVSDK health.is_armable (PX4's pre-arm checks pass)
     home_ok: bool = True  # MAVSDK health.is_home_position_ok
     extra: dict[str, Any] = field(default_factory=dict)

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as m
 
+from daemon.sim.link import timesync_answer_frame
+
 HOLD = 0x03040000
 OFFBOARD = 0x00060000
 POSCTL = 0x00030000
@@ -42,16 +44,18 @@ class FakePx4:
     commands: list[tuple[int, tuple[float, ...]]] = field(default_factory=list)
     attitude_targets: list[tuple[float, float]] = field(default_factory=list)  # (host time, thrust)
     rc_chan: list[int] | None = None
-    timesync_delay_s: float = 0.0  # answers to TIMESYNC requests go out this much later
-    timesyncs_answered: int = 0
-    answer_timesync: bool = True
+    ping_delay_s: float = 0.0  # answers to PING requests go out this much later
+    pings_answered: int = 0
+    answer_ping: bool = True
+    sysid: int = 1  # PX4's MAV_SYS_ID: commands for another system are ignored, as PX4 does
     attitude_quaternion_on: bool = True
+    foreign_commands: list[int] = field(default_factory=list)  # COMMAND_LONG ids addressed elsewhere
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.01)
-        self.mav = m.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.mav = m.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
         self.mav.robust_parsing = True
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._send_loop, daemon=True), threading.Thread(target=self._recv_loop, daemon=True)]
@@ -68,6 +72,12 @@ class FakePx4:
         for t in self._threads:
             t.join(1.0)
         self.sock.close()
+
+    def send_raw(self, frame: bytes) -> None:
+        try:
+            self.sock.sendto(frame, self.peer)
+        except OSError:
+            pass
 
     def send(self, msg: m.MAVLink_message) -> None:
         try:
@@ -112,16 +122,22 @@ class FakePx4:
 
     def _handle(self, msg: m.MAVLink_message) -> None:
         t = msg.get_type()
-        if t == "TIMESYNC" and msg.tc1 == 0 and not self.silent and self.answer_timesync:
-            reply = m.MAVLink_timesync_message(int((time.monotonic() - self.t0) * 1e9), msg.ts1)
-            self.timesyncs_answered += 1
-            if self.timesync_delay_s > 0:
-                threading.Timer(self.timesync_delay_s, self.send, (reply,)).start()
+        if t == "TIMESYNC" and msg.tc1 == 0 and not self.silent:
+            # as PX4 answers: target bytes never set (garbage, 48 on PX4 SITL), so MAVSDK drops it
+            self.send_raw(timesync_answer_frame(self, int((time.monotonic() - self.t0) * 1e9), msg.ts1))
+        elif t == "PING" and msg.target_system == 0 and msg.target_component == 0 and not self.silent and self.answer_ping:
+            reply = m.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())
+            self.pings_answered += 1
+            if self.ping_delay_s > 0:
+                threading.Timer(self.ping_delay_s, self.send, (reply,)).start()
             else:
                 self.send(reply)
         elif t == "SET_ATTITUDE_TARGET":
             self.attitude_targets.append((time.monotonic(), msg.thrust))
         elif t == "COMMAND_LONG":
+            if msg.target_system != self.sysid or msg.target_component not in (0, 1):
+                self.foreign_commands.append(msg.command)
+                return  # PX4's evaluate_target_ok: for another system (or component), not for us
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
             self.commands.append((msg.command, params))
             if self.silent or msg.command in self.ignore:

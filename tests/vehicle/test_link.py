@@ -117,6 +117,26 @@ def test_newest_sample_only_after_a_stall():
     run(main())
 
 
+def test_commands_go_to_the_autopilots_system_id():
+    """PX4 SITL instance N is system N + 1 and ignores a command for another system id: every
+    command (MAVSDK's action/offboard ones and our own DO_SET_MODE and SET_MESSAGE_INTERVAL
+    through MavlinkDirect) must carry the id of the autopilot attached to, here 2."""
+    port = free_udp_port()
+
+    async def main():
+        with FakePx4(port, custom_mode=POSCTL, sysid=2) as px4:
+            async with _started(port) as v:
+                assert await _until(lambda: v.snapshot().flight_mode == "POSCTL")
+                assert await _until(lambda: len(px4.commands_named(511)) > 0)  # the stream rates
+                await v.hold()
+                assert await _until(lambda: v.snapshot().flight_mode == "HOLD", timeout_s=3.0)
+                await v.set_mode("POSCTL")
+                assert await _until(lambda: v.snapshot().flight_mode == "POSCTL", timeout_s=3.0)
+                assert px4.foreign_commands == []
+
+    run(main())
+
+
 def test_commands_ack_refuse_timeout_and_no_arm_in_mission():
     port = free_udp_port()
 
@@ -236,21 +256,25 @@ def test_unused_streams_off_and_attitude_from_odometry():
     run(main())
 
 
-def test_link_round_trip_from_timesync():
+@pytest.mark.parametrize("sysid", [1, 2])
+def test_link_round_trip_from_ping(sysid: int):
+    """The round trip is measured with PINGs the fake answers as PX4 does (and its TIMESYNC
+    answers carry PX4's garbage target bytes, which MAVSDK drops: a TIMESYNC round trip would
+    never measure anything here, as on real PX4). System id 2: PX4 SITL instance 1."""
     port = free_udp_port()
 
     async def main():
-        with FakePx4(port, armed=True, custom_mode=OFFBOARD) as px4:
+        with FakePx4(port, armed=True, custom_mode=OFFBOARD, sysid=sysid) as px4:
             async with _started(port) as v:
                 assert await _until(lambda: len(v.rtts) >= 3)
                 fast = v.snapshot().link_rtt_s
                 assert 0.0 < fast < 0.1
-                px4.timesync_delay_s = 0.3  # a slow link: answers 0.3 s late
+                px4.ping_delay_s = 0.3  # a slow link: answers 0.3 s late
                 assert await _until(lambda: v.snapshot().link_rtt_s > 0.3, timeout_s=5.0)
                 assert v.snapshot().link_rtt_s < 1.0
                 # answers stop (the link drops them all): no measurement is no evidence, NaN
-                px4.timesync_delay_s = 0.0
-                px4.answer_timesync = False
+                px4.ping_delay_s = 0.0
+                px4.answer_ping = False
                 assert await _until(lambda: math.isnan(v.snapshot().link_rtt_s), timeout_s=6.0)
 
     run(main())
