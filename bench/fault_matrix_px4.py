@@ -37,10 +37,10 @@ PX4_START, PX4_END = "<!-- px4matrix:start -->", "<!-- px4matrix:end -->"
 PARAMS = {"COM_OBL_RC_ACT": 5}
 # Hand-written, kept through regeneration: what a failing or surprising row means.
 FINDINGS = (
-    "`delay_200ms` fails on real PX4 and passes on the sim: the daemon never gets a TIMESYNC round trip from "
-    "PX4 (PX4's answers carry target fields that MAVSDK 4.1 does not pass to the daemon's MavlinkDirect "
-    "subscription; docs/SIM_FIDELITY.md, Messages), so `link_latency` cannot trip; a 0.4 s round trip is "
-    "flown on 0.2 s old samples. A daemon finding, not fixed here (daemon/vehicle/link.py).",
+    "`delay_200ms` failed on real PX4 until 2026-12-17 and passed on the sim: the daemon measured its round trip "
+    "with TIMESYNC, whose PX4 answers carry uninitialised target bytes that MAVSDK 4.1 drops, so `link_latency` "
+    "could not trip. Now measured with PING (PX4 answers it addressed to us; docs/SIM_FIDELITY.md, Messages), "
+    "and the sim answers TIMESYNC as PX4 does.",
     "`arming_refused`: the refusal reaches the operator as MAVSDK's `COMMAND_DENIED`; PX4's own reason "
     "(its STATUSTEXT, e.g. the failed pre-arm check) is not read by the daemon.",
     "`gcs_posctl`: with no manual control input PX4 refuses POSCTL in flight (and takes it on the ground, "

@@ -13,6 +13,7 @@ daemon -> PX4 (setpoints, commands). Per direction, on command:
     relay.set_fault("down", reorder_pct=30)               # held back and sent after the next one
     relay.set_fault("both", blackhole=True)               # nothing gets through
     relay.set_fault("down", drop_pct=100, msg_ids={331})  # only ODOMETRY (others untouched)
+    relay.set_fault("both", drop_1_in=5)                  # every 5th frame of each message id lost
     relay.clear()
 
 With no fault a datagram is forwarded as it came (one ``recvfrom`` + one ``sendto``: tens of
@@ -52,9 +53,17 @@ class Fault:
     reorder_pct: float = 0.0
     blackhole: bool = False
     msg_ids: frozenset[int] | None = None   # None: every message
+    # > 0: the n-th, 2n-th, ... frame of each message id (per direction) is lost: a loss of 1/n
+    # with no two in a row of any one message. Random loss of PX4's 1 Hz HEARTBEAT loses two in a
+    # row (a 3 s gap: MAVSDK's disconnect) by chance, 4 % of the heartbeats at 20 %; this one never.
+    drop_1_in: int = 0
 
     @property
     def active(self) -> bool:
+        return bool(self.drop_1_in or self._others)
+
+    @property
+    def _others(self) -> bool:
         return bool(self.drop_pct or self.delay_s or self.jitter_s or self.dup_pct or self.reorder_pct or self.blackhole)
 
 
@@ -67,6 +76,7 @@ class Stats:
     duplicated: int = 0
     reordered: int = 0
     frames_by_id: dict[int, int] = field(default_factory=dict)  # only counted while msg_ids filter
+    frames_dropped: int = 0  # by drop_1_in
 
     def as_dict(self) -> dict[str, int]:
         return {k: v for k, v in self.__dict__.items() if isinstance(v, int)}
@@ -124,6 +134,7 @@ class Relay:
         self._heap: list[tuple[float, int, str, bytes]] = []
         self._seq = 0
         self._held: dict[str, bytes | None] = {d: None for d in DIRECTIONS}  # a reordered datagram
+        self._frame_count: dict[tuple[str, int], int] = {}  # (direction, msg id) -> frames seen (drop_1_in)
         self._stop = threading.Event()
         self._wake_r, self._wake_w = socket.socketpair()
         self._thread = threading.Thread(target=self._run, name=f"relay-{px4_port}", daemon=True)
@@ -239,6 +250,13 @@ class Relay:
         if not f.active:
             self._send(direction, data)  # the idle fast path
             return
+        if f.drop_1_in:
+            data = self._drop_pattern(direction, f.drop_1_in, data)
+            if not data:
+                return
+            if not f._others:
+                self._send(direction, data)
+                return
         if f.msg_ids is None:
             self._apply(direction, f, data)
             return
@@ -251,6 +269,20 @@ class Relay:
                 keep.append(frame)
         if keep:
             self._send(direction, b"".join(keep))
+
+    def _drop_pattern(self, direction: str, n: int, data: bytes) -> bytes:
+        """The datagram without the frames that drop_1_in loses (each id counted on its own)."""
+        keep: list[bytes] = []
+        st = self.stats[direction]
+        for mid, frame in split_frames(data):
+            key = (direction, mid)
+            k = self._frame_count.get(key, 0) + 1
+            self._frame_count[key] = k
+            if k % n == 0:
+                st.frames_dropped += 1
+            else:
+                keep.append(frame)
+        return b"".join(keep)
 
     def _apply(self, direction: str, f: Fault, data: bytes) -> None:
         st = self.stats[direction]

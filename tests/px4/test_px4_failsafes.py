@@ -11,11 +11,11 @@ import pytest
 from daemon.px4sitl.launcher import Px4Sitl
 from tests.reliability import matrix_px4 as M
 
-# In the suite: one row per failsafe kind (the link faults in one flight, degraded_link); the bench
-# flies every row, e.g. each link fault on its own and delay_200ms (which fails on real PX4:
-# docs/SIM_FIDELITY.md, TIMESYNC).
-TIER_ROWS = ("sigterm", "sigkill", "gcs_hold", "gcs_posctl", "loop_stall", "degraded_link", "battery_drain",
-             "geofence", "arming_refused")
+# In the suite: one row per failsafe kind (the link faults below the bounds in one flight,
+# degraded_link; delay_200ms for link_latency, which never tripped on real PX4 while the round trip
+# was measured with TIMESYNC: docs/SIM_FIDELITY.md); the bench flies every row.
+TIER_ROWS = ("sigterm", "sigkill", "gcs_hold", "gcs_posctl", "loop_stall", "degraded_link", "delay_200ms",
+             "battery_drain", "geofence", "arming_refused")
 
 
 @pytest.mark.timeout(600)  # the waits inside are bounded on PX4's clock; this backs them up on a slow host

@@ -509,12 +509,12 @@ def _cfg() -> Any:
 
 
 def _delay_row(name: str, delay_s: float, seconds: float = 10.0) -> Row:
-    """A one-way delay d both ways (the sim delays both directions): the TIMESYNC round trip is
+    """A one-way delay d both ways (the sim delays both directions): the PING round trip is
     2 d, judged against failsafe.link_latency_max_s. (Position samples arrive late but steadily:
     their age on arrival does not grow, so position_stale_s is not the bound a delay crosses.)"""
     fs = _cfg().failsafe
-    out = decide([Size("TIMESYNC round trip", 2 * delay_s, "failsafe.link_latency_max_s", fs.link_latency_max_s, "link_latency")])
-    # 3 answers in a row over the bound, TIMESYNC about 1 Hz: up to ~4 s after the injection
+    out = decide([Size("PING round trip", 2 * delay_s, "failsafe.link_latency_max_s", fs.link_latency_max_s, "link_latency")])
+    # 3 answers in a row over the bound, PING at 10 Hz engaged: up to ~4 s after the injection
     bound = 4.0 + 2 * delay_s
     return Row(name, f"telemetry delayed {delay_s * 1e3:g} ms", f"sim link_delay delay_s={delay_s:g} both ways for {seconds:g} s",
                (f"{out.kind}: " + ("Hold by link_latency" if out.kind == FAILS_SAFE else "OFFBOARD within 0.5 m, no failsafe")),

@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -40,9 +41,16 @@ LAND = "AUTO_LAND"
 OFFBOARD = "OFFBOARD"
 ALT_M = 3.0
 EKF_HEIGHT_SLACK_M = 1.0   # PX4's EKF height is 0.1-0.8 m off the truth
-# Hover judged against the truth: PX4's EKF wanders about a metre horizontally against it within a
-# flight (a clean 5-8 s hover showed up to 0.9 m), and the daemon flies the estimate.
-HOVER_TRUTH_M = 1.5
+# Hover judged against the truth: PX4's EKF wanders against it within a flight and the daemon flies
+# the estimate. Measured 2026-12-17 (load ~2), 8 s hovers through the idle relay right after the
+# take-off: truth 0.64 and 1.43 m from the hover point (the first flight after PX4's boot: the
+# estimate itself moved 0.89 m, EKF-vs-truth offset changed 0.60 m), the same with 20 % loss
+# (1.42 m) or 50 % duplication (0.92 m). 1.5 m was no margin; the daemon's own share is judged on
+# its estimate (HOVER_TRACK_M).
+HOVER_TRUTH_M = 2.0
+# The daemon's tracking in a hover: |estimate - its position setpoint| from its status. Clean and
+# under 20 % loss / 50 % duplication: 0.50-0.56 m max (2026-12-17).
+HOVER_TRACK_M = 1.0
 
 
 class RowFailed(AssertionError):
@@ -159,6 +167,41 @@ def hovered_within(rec: list[Truth], p0: tuple[float, float, float], bound_m: fl
     dev = max(dist(s.pos_ned, p0) for s in rec)
     check(dev <= bound_m, f"moved {dev:.2f} m > {bound_m:g} m from the hover point (truth)")
     return dev
+
+
+class TrackWatch:
+    """Polls the daemon's status (10 Hz, a thread) while a fault is on: the largest distance
+    between its position estimate and its position setpoint, i.e. how well it flies what it
+    believes, apart from the EKF's wander against the truth."""
+
+    def __init__(self, d: DaemonRun) -> None:
+        self.d = d
+        self.errs: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="track-watch", daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with contextlib.suppress(Exception):  # a status that cannot be had is no sample
+                st = self.d.status()
+                sp = (st.get("setpoint") or {}).get("pos_sp_ned")
+                if sp and st.get("position_ned"):
+                    self.errs.append(dist(st["position_ned"], sp))
+            self._stop.wait(0.1)
+
+    def __enter__(self) -> "TrackWatch":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10.0)
+
+    def check(self, bound_m: float, what: str) -> float:
+        check(len(self.errs) >= 5, f"{what}: only {len(self.errs)} status samples with a position setpoint")
+        worst = max(self.errs)
+        check(worst <= bound_m, f"{what}: estimate {worst:.2f} m from the daemon's setpoint > {bound_m:g} m")
+        return worst
 
 
 def failsafe_reasons(d: DaemonRun) -> tuple[str, ...]:
@@ -367,9 +410,10 @@ def row_delay_200ms(ctx: Ctx) -> Result:
     relay.clear()
     stays(px4, HOLD, 3.0, "after the delay ended")
     reasons = failsafe_reasons(d)
-    check(any(r in ("link_latency", "position_stale", "attitude_stale") for r in reasons), f"failsafe reasons {reasons}")
+    # samples keep coming, 0.2 s late (an age under position_stale_s): only the round trip shows it
+    check(reasons[:1] == ("link_latency",), f"failsafe reasons {reasons} (want link_latency first)")
     alive(d)
-    return Result(True, dt, "daemon failsafe -> Hold", reasons)
+    return Result(True, dt, "link_latency -> Hold", reasons)
 
 
 def _keeps_flying(ctx: Ctx, seconds: float, bound_m: float, **fault: Any) -> Result:
@@ -377,15 +421,17 @@ def _keeps_flying(ctx: Ctx, seconds: float, bound_m: float, **fault: Any) -> Res
     relay, d, hover = _relay_fly(ctx)
     relay.set_fault("both", **fault)
     try:
-        rec = stays(px4, OFFBOARD, seconds, f"under {fault}")
+        with TrackWatch(d) as tw:
+            rec = stays(px4, OFFBOARD, seconds, f"under {fault}")
     finally:
         relay.clear()
+    track = tw.check(HOVER_TRACK_M, f"under {fault}")
     dev = hovered_within(rec, hover.pos_ned, bound_m)
     st = alive(d)
     check(st["state"] == "engaged", f"daemon {st['state']}")
     check(not failsafe_reasons(d), f"failsafe {failsafe_reasons(d)}")
     s = relay.stats
-    return Result(True, None, f"kept flying OFFBOARD {seconds:g} s, max dev {dev:.2f} m (truth); relay "
+    return Result(True, None, f"kept flying OFFBOARD {seconds:g} s, max dev {dev:.2f} m (truth), tracking {track:.2f} m (estimate); relay "
                   f"down {s['down'].as_dict()} up {s['up'].as_dict()}", ())
 
 
@@ -394,7 +440,10 @@ def row_delay_50ms(ctx: Ctx) -> Result:
 
 
 def row_packet_loss_20(ctx: Ctx) -> Result:
-    return _keeps_flying(ctx, 8.0, HOVER_TRUTH_M, drop_pct=20)
+    # 20 % of every message id, never two in a row: random 20 % loss also loses two of PX4's 1 Hz
+    # heartbeats in a row now and then (a 3 s gap: MAVSDK's disconnect, the daemon's link_lost;
+    # measured 2026-12-17: link_lost 3.02 s into one such run), so it has no single outcome.
+    return _keeps_flying(ctx, 8.0, HOVER_TRUTH_M, drop_1_in=5)
 
 
 def row_duplication_50(ctx: Ctx) -> Result:
@@ -412,13 +461,15 @@ def row_degraded_link(ctx: Ctx) -> Result:
     link rows; the matrix flies each separately too."""
     px4 = ctx.px4
     relay, d, hover = _relay_fly(ctx)
-    phases = (("loss 20 %", {"drop_pct": 20}), ("dup 50 %", {"dup_pct": 50}), ("reorder 20 %", {"reorder_pct": 20}),
+    phases = (("loss 20 %", {"drop_1_in": 5}), ("dup 50 %", {"dup_pct": 50}), ("reorder 20 %", {"reorder_pct": 20}),
               ("delay 50 ms", {"delay_s": 0.05}))
     devs = []
     for what, fault in phases:
         relay.set_fault("both", **fault)
-        rec = stays(px4, OFFBOARD, 3.0, f"under {what}")
-        devs.append(f"{what} {max(dist(s.pos_ned, hover.pos_ned) for s in rec):.2f} m")
+        with TrackWatch(d) as tw:
+            rec = stays(px4, OFFBOARD, 3.0, f"under {what}")
+        track = tw.check(HOVER_TRACK_M, f"under {what}")
+        devs.append(f"{what} {max(dist(s.pos_ned, hover.pos_ned) for s in rec):.2f} m (tracking {track:.2f} m)")
         hovered_within(rec, hover.pos_ned, HOVER_TRUTH_M)
     relay.clear()
     check(not failsafe_reasons(d), f"failsafe under a degraded link: {failsafe_reasons(d)}")
@@ -539,7 +590,7 @@ ROWS: tuple[Row, ...] = (
     Row("gcs_hold", "ground station switches to Hold", "`commander mode auto:loiter` in PX4 (what a GCS's DO_SET_MODE ends in)",
         "PX4 Hold; daemon released (vehicle_taken_over), not fought for 3 s", 1.0, row_gcs_hold),
     Row("gcs_posctl", "ground station switches to Position", "`commander mode posctl` in PX4",
-        "PX4 refuses POSCTL with no manual control input (no RC/joystick here): stays OFFBOARD, daemon keeps flying (within 1.5 m, truth)", None, row_gcs_posctl),
+        "PX4 refuses POSCTL with no manual control input (no RC/joystick here): stays OFFBOARD, daemon keeps flying (within 2 m, truth)", None, row_gcs_posctl),
     Row("loop_stall", "event loop stalled 0.9 s", "loop_stall_s 0.4; SIGUSR1 -> time.sleep(0.9) inside the daemon's event loop (tests/px4/stall_probe.py)",
         "watchdog thread -> Hold during the stall (within 0.7 s of its start, before PX4's 1 s offboard loss could), loop_stalled; PX4 logs no failsafe; no re-take", 0.7, row_loop_stall),
     Row("link_loss_short", "telemetry lost 0.8 s", "relay: PX4 -> daemon blackholed 0.8 s (setpoints still reach PX4)",
@@ -551,17 +602,17 @@ ROWS: tuple[Row, ...] = (
     Row("position_loss", "position stream lost", "relay: ODOMETRY and LOCAL_POSITION_NED frames dropped",
         "position_stale -> Hold", 1.0, row_odometry_loss),
     Row("delay_200ms", "link delayed 200 ms each way", "relay: delay_s 0.2 both directions",
-        "0.4 s round trip > link_latency_max_s 0.15: daemon failsafe -> Hold", 6.0, row_delay_200ms),
+        "0.4 s round trip (PING) > link_latency_max_s 0.15: link_latency -> Hold", 6.0, row_delay_200ms),
     Row("delay_50ms", "link delayed 50 ms each way", "relay: delay_s 0.05 both directions, 8 s",
-        "0.1 s round trip < 0.15: keeps flying OFFBOARD within 1.5 m (truth), no failsafe", None, row_delay_50ms),
-    Row("packet_loss_20", "packet loss 20 %", "relay: drop_pct 20 both directions, 8 s",
-        "keeps flying OFFBOARD within 1.5 m (truth), no failsafe (a 0.5 s gap needs ~20 losses in a row)", None, row_packet_loss_20),
+        "0.1 s round trip < 0.15: keeps flying OFFBOARD, no failsafe, within 2 m (truth) and 1 m of its setpoint (estimate)", None, row_delay_50ms),
+    Row("packet_loss_20", "packet loss 20 %", "relay: every 5th frame of each message id lost, both directions (drop_1_in 5: never two heartbeats in a row), 8 s",
+        "keeps flying OFFBOARD, no failsafe, within 2 m (truth) and 1 m of its setpoint (estimate) (a 0.5 s gap needs ~20 losses in a row)", None, row_packet_loss_20),
     Row("duplication_50", "datagrams duplicated 50 %", "relay: dup_pct 50 both directions, 8 s",
-        "keeps flying OFFBOARD within 1.5 m, no failsafe", None, row_duplication_50),
+        "keeps flying OFFBOARD, no failsafe, within 2 m (truth) and 1 m of its setpoint (estimate)", None, row_duplication_50),
     Row("reorder_20", "datagrams reordered 20 %", "relay: reorder_pct 20 both directions (held back past the next), 8 s",
-        "keeps flying OFFBOARD within 1.5 m, no failsafe", None, row_reorder_20),
-    Row("degraded_link", "loss, duplication, reordering, delay, then a cut", "relay, both ways, 3 s each: 20 % loss, 50 % dup, 20 % reorder, 50 ms delay; then blackholed 2 s",
-        "keeps flying OFFBOARD within 1.5 m through the four; the cut -> PX4's offboard loss Hold within COM_OF_LOSS_T + 0.5 s, not re-taken", 1.5, row_degraded_link),
+        "keeps flying OFFBOARD, no failsafe, within 2 m (truth) and 1 m of its setpoint (estimate)", None, row_reorder_20),
+    Row("degraded_link", "loss, duplication, reordering, delay, then a cut", "relay, both ways, 3 s each: 20 % loss (every 5th frame of each id), 50 % dup, 20 % reorder, 50 ms delay; then blackholed 2 s",
+        "keeps flying OFFBOARD within 2 m (truth) and 1 m of its setpoint (estimate) through the four; the cut -> PX4's offboard loss Hold within COM_OF_LOSS_T + 0.5 s, not re-taken", 1.5, row_degraded_link),
     Row("battery_drain", "battery drained by PX4's simulator", "SIM_BAT_MIN_PCT 0, SIM_BAT_DRAIN 30 s in flight",
         "daemon battery_low (15 %) -> PX4 Land, landed and disarmed", 40.0, row_battery),
     Row("geofence", "the daemon's geofence breached", "fence north_m max 3 m ahead; `ctl velocity 1 0 0 --for 8`",

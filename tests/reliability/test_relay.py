@@ -106,3 +106,26 @@ def test_delay_duplicate_reorder(link) -> None:
         px4.sendto(bytes([k]), relay_addr)
         time.sleep(0.02)
     assert _recv_all(daemon) == [b"\x01", b"\x00", b"\x03", b"\x02"]
+
+
+def test_drop_1_in_loses_every_nth_frame_of_each_message_id(link) -> None:
+    """drop_1_in=5: 20 % of each message id, never two in a row (PX4's 1 Hz HEARTBEAT keeps a
+    gap of at most 2 s), counted per id even when frames share a datagram."""
+    px4, relay, daemon, relay_addr = link
+    mav = mavlink.MAVLink(None, srcSystem=1)
+    relay.set_fault("down", drop_1_in=5)
+    od, hb = msg_id("ODOMETRY"), msg_id("HEARTBEAT")
+    for _ in range(2):
+        px4.sendto(_frame(mav, "odometry"), relay_addr)
+    for _ in range(10):  # heartbeat + odometry packed in one datagram, as PX4 does
+        px4.sendto(_frame(mav, "heartbeat") + _frame(mav, "odometry"), relay_addr)
+    ids = [[m for m, _ in split_frames(g)] for g in _recv_all(daemon)]
+    assert ids == [[od], [od],  # odometry 1-2
+                   [hb, od], [hb, od], [hb],  # odometry 5 lost
+                   [hb, od], [od],  # heartbeat 5 lost
+                   [hb, od], [hb, od], [hb],  # odometry 10 lost
+                   [hb, od], [od]]  # heartbeat 10 lost
+    assert relay.stats["down"].frames_dropped == 4
+    relay.clear()
+    px4.sendto(_frame(mav, "heartbeat"), relay_addr)
+    assert len(_recv_all(daemon)) == 1
