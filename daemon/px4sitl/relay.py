@@ -14,6 +14,7 @@ daemon -> PX4 (setpoints, commands). Per direction, on command:
     relay.set_fault("both", blackhole=True)               # nothing gets through
     relay.set_fault("down", drop_pct=100, msg_ids={331})  # only ODOMETRY (others untouched)
     relay.set_fault("both", drop_1_in=5)                  # every 5th frame of each message id lost
+    relay.set_fault("down", freeze_ids={331})             # ODOMETRY repeats its last frame (frozen estimate)
     relay.clear()
 
 With no fault a datagram is forwarded as it came (one ``recvfrom`` + one ``sendto``: tens of
@@ -57,10 +58,13 @@ class Fault:
     # with no two in a row of any one message. Random loss of PX4's 1 Hz HEARTBEAT loses two in a
     # row (a 3 s gap: MAVSDK's disconnect) by chance, 4 % of the heartbeats at 20 %; this one never.
     drop_1_in: int = 0
+    # frames of these ids are replaced by the first one of the id after the injection (same
+    # bytes: same vehicle timestamp, a frozen estimate that keeps arriving); others untouched
+    freeze_ids: frozenset[int] = frozenset()
 
     @property
     def active(self) -> bool:
-        return bool(self.drop_1_in or self._others)
+        return bool(self.drop_1_in or self.freeze_ids or self._others)
 
     @property
     def _others(self) -> bool:
@@ -77,6 +81,7 @@ class Stats:
     reordered: int = 0
     frames_by_id: dict[int, int] = field(default_factory=dict)  # only counted while msg_ids filter
     frames_dropped: int = 0  # by drop_1_in
+    frozen: int = 0  # frames replaced by freeze_ids
 
     def as_dict(self) -> dict[str, int]:
         return {k: v for k, v in self.__dict__.items() if isinstance(v, int)}
@@ -135,6 +140,7 @@ class Relay:
         self._seq = 0
         self._held: dict[str, bytes | None] = {d: None for d in DIRECTIONS}  # a reordered datagram
         self._frame_count: dict[tuple[str, int], int] = {}  # (direction, msg id) -> frames seen (drop_1_in)
+        self._frozen_frame: dict[tuple[str, int], bytes] = {}  # (direction, msg id) -> what freeze_ids repeats
         self._stop = threading.Event()
         self._wake_r, self._wake_w = socket.socketpair()
         self._thread = threading.Thread(target=self._run, name=f"relay-{px4_port}", daemon=True)
@@ -149,16 +155,22 @@ class Relay:
     def set_fault(self, direction: str, msg_ids: Iterable[int | str] | None = None, **kw: float | bool) -> None:
         """Replace the fault of ``direction`` ('down', 'up' or 'both') with these settings."""
         ids = None if msg_ids is None else frozenset(msg_id(m) if isinstance(m, str) else int(m) for m in msg_ids)
+        if "freeze_ids" in kw:
+            kw["freeze_ids"] = frozenset(msg_id(m) if isinstance(m, str) else int(m) for m in kw["freeze_ids"])  # type: ignore[union-attr]
         f = replace(Fault(), msg_ids=ids, **kw)  # type: ignore[arg-type]
         for d in self._dirs(direction):
             with self._lock:
                 self._faults[d] = f
+                for key in [k for k in self._frozen_frame if k[0] == d]:
+                    del self._frozen_frame[key]
         self._wake()
 
     def clear(self, direction: str = "both") -> None:
         for d in self._dirs(direction):
             with self._lock:
                 self._faults[d] = Fault()
+                for key in [k for k in self._frozen_frame if k[0] == d]:
+                    del self._frozen_frame[key]
                 held, self._held[d] = self._held[d], None
             if held is not None:
                 self._send(d, held)
@@ -247,6 +259,11 @@ class Relay:
         st = self.stats[direction]
         st.received += 1
         f = self._faults[direction]
+        if f.freeze_ids:
+            data = self._frozen(direction, f.freeze_ids, data)
+            if not f.drop_1_in and not f._others:
+                self._send(direction, data)
+                return
         if not f.active:
             self._send(direction, data)  # the idle fast path
             return
@@ -269,6 +286,17 @@ class Relay:
                 keep.append(frame)
         if keep:
             self._send(direction, b"".join(keep))
+
+    def _frozen(self, direction: str, ids: frozenset[int], data: bytes) -> bytes:
+        out: list[bytes] = []
+        st = self.stats[direction]
+        for mid, frame in split_frames(data):
+            if mid in ids:
+                key = (direction, mid)
+                frame = self._frozen_frame.setdefault(key, frame)  # the first one after the injection
+                st.frozen += 1
+            out.append(frame)
+        return b"".join(out)
 
     def _drop_pattern(self, direction: str, n: int, data: bytes) -> bytes:
         """The datagram without the frames that drop_1_in loses (each id counted on its own)."""

@@ -33,7 +33,7 @@ from typing import Any, Callable, Iterator
 
 from daemon.px4sitl.daemon_run import DaemonRun, run_daemon
 from daemon.px4sitl.ground_truth import Truth
-from daemon.px4sitl.launcher import Px4Sitl
+from daemon.px4sitl.launcher import Px4Sitl, start_px4
 from daemon.px4sitl.relay import Relay
 
 HOLD = "AUTO_LOITER"
@@ -416,6 +416,28 @@ def row_delay_200ms(ctx: Ctx) -> Result:
     return Result(True, dt, "link_latency -> Hold", reasons)
 
 
+def row_position_frozen(ctx: Ctx) -> Result:
+    """ODOMETRY and LOCAL_POSITION_NED keep arriving but repeat one frame (the relay's freeze_ids:
+    same bytes, so the same vehicle timestamp: a frozen estimate). The daemon drops a repeated
+    timestamp, so the estimate's age grows: position_stale (0.5 s here) -> Hold."""
+    px4 = ctx.px4
+    relay, d, hover = _relay_fly(ctx)
+    with px4.truth.record() as rec:
+        t0 = px4.truth.truth().t_s
+        relay.set_fault("down", freeze_ids=["ODOMETRY", "LOCAL_POSITION_NED"])
+        dt = reach_mode(px4, (HOLD,), t0, 1.0, rec)
+        px4.truth.sleep_sim(1.0)
+    relay.clear()
+    stays(px4, HOLD, 3.0, "after the estimate moved again (no re-take)")
+    reasons = failsafe_reasons(d)
+    check(reasons[:1] == ("position_stale",), f"failsafe reasons {reasons} (want position_stale first)")
+    check(any(ev.get("event") == "position_timestamp_repeated" for ev in d.events()), "no position_timestamp_repeated in the log")
+    dev = hovered_within(rec, hover.pos_ned, HOVER_TRUTH_M)
+    alive(d)
+    s = relay.stats["down"]
+    return Result(True, dt, f"position_stale -> Hold; moved {dev:.2f} m (truth); {s.frozen} frames frozen", reasons)
+
+
 def _keeps_flying(ctx: Ctx, seconds: float, bound_m: float, **fault: Any) -> Result:
     px4 = ctx.px4
     relay, d, hover = _relay_fly(ctx)
@@ -484,6 +506,43 @@ def row_degraded_link(ctx: Ctx) -> Result:
     stays(px4, HOLD, 3.0, "after the link returned (no re-take)")
     not_engaged(d, "after the cut")
     return Result(True, dt, f"kept flying (max dev: {', '.join(devs)}); cut -> PX4 Hold; not re-taken", failsafe_reasons(d))
+
+
+def row_px4_reboot(ctx: Ctx) -> Result:
+    """PX4 dies mid-flight (its process stopped) and a fresh PX4 boots on the same instance (same
+    ports, system id, fresh parameters; SIH starts it on the ground): the daemon stops commanding,
+    re-attaches to the new PX4 in standby without touching it (no arm, no setpoint, PX4 stays in
+    its boot Hold), and flies it again only when asked (a new take-off)."""
+    px4 = ctx.px4
+    d, _ = fly(ctx)
+    inst, params = px4.instance, dict(px4.boot_params)
+    px4.mark_dirty("rebooted by the px4_reboot row")
+    px4.close()
+    t_kill = time.monotonic()
+    # no PX4, so no PX4 clock: a wall bound, generous (MAVSDK's disconnect alone is 3 s)
+    st = alive(d)
+    while st["state"] == "engaged" and time.monotonic() - t_kill < 15.0:
+        time.sleep(0.1)
+        st = alive(d)
+    t_left = time.monotonic() - t_kill
+    check(st["state"] != "engaged", "still engaged 15 s after PX4 died")
+    reasons = failsafe_reasons(d)
+    new = ctx.stack.enter_context(start_px4(params=params, preferred_instance=inst))
+    check(new.instance == inst, f"instance {inst} was taken meanwhile (got {new.instance}): the daemon listens on {inst}'s port")
+    d.px4 = new
+    ctx.px4 = new
+    st = d.wait_status(lambda s: s["state"] == "standby" and bool(s.get("connected")) and s.get("position_ned") is not None
+                       and s.get("flight_mode") not in (None, "UNKNOWN"), 40.0, "re-attached to the rebooted PX4")
+    sent = st["loop"]["setpoints_sent"]
+    rec = stays(new, HOLD, 3.0, "the rebooted PX4 (the daemon must not touch it)")
+    check(not any(s.armed for s in rec), "the rebooted PX4 got armed")
+    st = alive(d)
+    check(st["state"] == "standby", f"daemon {st['state']} beside the rebooted PX4")
+    check(st["loop"]["setpoints_sent"] == sent, f"{st['loop']['setpoints_sent'] - sent} setpoints sent to the rebooted PX4")
+    d.wait_ready()
+    takeoff(new, d)  # re-engaged on request: flies the new PX4
+    return Result(True, None, f"left engaged {t_left:.1f} s (wall) after PX4 died ({', '.join(reasons) or 'no failsafe'}); "
+                  f"re-attached in standby, 0 setpoints and PX4 in Hold for 3 s; take-off on request flew it", reasons)
 
 
 def row_battery(ctx: Ctx) -> Result:
@@ -601,6 +660,8 @@ ROWS: tuple[Row, ...] = (
         "link_lost -> Hold within link_lost_s + 1 s", 4.0, row_heartbeat_loss),
     Row("position_loss", "position stream lost", "relay: ODOMETRY and LOCAL_POSITION_NED frames dropped",
         "position_stale -> Hold", 1.0, row_odometry_loss),
+    Row("position_frozen", "position frozen (same message repeated)", "relay: ODOMETRY and LOCAL_POSITION_NED frames replaced by the first one after the injection (freeze_ids)",
+        "repeated vehicle timestamps dropped -> position_stale (0.5 s) -> Hold within 1 s; no re-take", 1.0, row_position_frozen),
     Row("delay_200ms", "link delayed 200 ms each way", "relay: delay_s 0.2 both directions",
         "0.4 s round trip (PING) > link_latency_max_s 0.15: link_latency -> Hold", 6.0, row_delay_200ms),
     Row("delay_50ms", "link delayed 50 ms each way", "relay: delay_s 0.05 both directions, 8 s",
@@ -613,6 +674,8 @@ ROWS: tuple[Row, ...] = (
         "keeps flying OFFBOARD, no failsafe, within 2 m (truth) and 1 m of its setpoint (estimate)", None, row_reorder_20),
     Row("degraded_link", "loss, duplication, reordering, delay, then a cut", "relay, both ways, 3 s each: 20 % loss (every 5th frame of each id), 50 % dup, 20 % reorder, 50 ms delay; then blackholed 2 s",
         "keeps flying OFFBOARD within 2 m (truth) and 1 m of its setpoint (estimate) through the four; the cut -> PX4's offboard loss Hold within COM_OF_LOSS_T + 0.5 s, not re-taken", 1.5, row_degraded_link),
+    Row("px4_reboot", "PX4 restarted mid-flight", "PX4's process stopped in a hover, a fresh PX4 started on the same instance (on the ground)",
+        "daemon leaves engaged, re-attaches in standby without touching the new PX4 (0 setpoints, Hold, disarmed, 3 s); a take-off on request flies it", None, row_px4_reboot),
     Row("battery_drain", "battery drained by PX4's simulator", "SIM_BAT_MIN_PCT 0, SIM_BAT_DRAIN 30 s in flight",
         "daemon battery_low (15 %) -> PX4 Land, landed and disarmed", 40.0, row_battery),
     Row("geofence", "the daemon's geofence breached", "fence north_m max 3 m ahead; `ctl velocity 1 0 0 --for 8`",
@@ -623,7 +686,6 @@ ROWS: tuple[Row, ...] = (
 
 # sim rows that real PX4 SITL cannot produce without changing PX4 (name: why)
 SIM_ONLY: dict[str, str] = {
-    "position_frozen": "not flown: EKF2 does not repeat a timestamp; the relay would have to rewrite ODOMETRY's content (not built)",
     "estimate_jump_reset": "not flown: needs an EKF2 reset on demand (the sim's estimate_jump); none tried from outside PX4",
     "estimate_small_reset": "as estimate_jump_reset",
     "estimate_jump_no_reset": "as estimate_jump_reset",
@@ -631,7 +693,6 @@ SIM_ONLY: dict[str, str] = {
     "pilot_rc_override": "not flown: no RC in this SITL (the override needs stick input, an RC or MANUAL_CONTROL)",
     "offboard_refused": "sim row injects at the daemon's vehicle boundary: PX4 does not refuse OFFBOARD while setpoints stream",
     "hold_refused": "sim row injects at the daemon's vehicle boundary: PX4 does not refuse Hold with a valid position",
-    "px4_reboot": "not flown here (PX4 restarted under the daemon: a later addition)",
     "motor_failure": "not flown: PX4's `failure motor` (SYS_FAILURE_EN) against SIH not tried here",
     "strong_gust": "not flown: no wind injection into SIH tried here",
     "reload_broken": "vehicle-independent (config reload): the sim row covers it",

@@ -129,3 +129,29 @@ def test_drop_1_in_loses_every_nth_frame_of_each_message_id(link) -> None:
     relay.clear()
     px4.sendto(_frame(mav, "heartbeat"), relay_addr)
     assert len(_recv_all(daemon)) == 1
+
+
+def test_freeze_ids_repeats_the_first_frame_after_the_injection(link) -> None:
+    """freeze_ids: an estimate that keeps arriving but never changes (EKF2 frozen), others untouched."""
+    px4, relay, daemon, relay_addr = link
+    mav = mavlink.MAVLink(None, srcSystem=1)
+
+    def odom(t_us: int) -> bytes:
+        return mav.odometry_encode(t_us, 1, 12, 0.0, 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [float("nan")] * 21,
+                                   [float("nan")] * 21).pack(mav)
+
+    relay.set_fault("down", freeze_ids=["ODOMETRY"])
+    sent = [odom(1000 * (i + 1)) + _frame(mav, "heartbeat") for i in range(4)]
+    for dg in sent:
+        px4.sendto(dg, relay_addr)
+    got = _recv_all(daemon)
+    assert len(got) == 4
+    first_odom = split_frames(sent[0])[0][1]
+    for g, dg in zip(got, sent):
+        (m1, f1), (m2, f2) = split_frames(g)
+        assert (m1, f1) == (msg_id("ODOMETRY"), first_odom)  # the same bytes: the same timestamp
+        assert f2 == split_frames(dg)[1][1]  # the heartbeat as sent
+    assert relay.stats["down"].frozen == 4
+    relay.clear()
+    px4.sendto(sent[3], relay_addr)
+    assert _recv_all(daemon) == [sent[3]]
