@@ -41,6 +41,12 @@ FINDINGS = (
     "with TIMESYNC, whose PX4 answers carry uninitialised target bytes that MAVSDK 4.1 drops, so `link_latency` "
     "could not trip. Now measured with PING (PX4 answers it addressed to us; docs/SIM_FIDELITY.md, Messages), "
     "and the sim answers TIMESYNC as PX4 does.",
+    "`packet_loss_20`: random 20 % loss of every datagram sometimes loses two of PX4's 1 Hz HEARTBEATs in a "
+    "row (a 3 s gap: MAVSDK's disconnect and the daemon's `link_lost`; measured once in 3 runs, 3.02 s), and PX4 "
+    "refuses SET_MESSAGE_INTERVAL for HEARTBEAT, so random 20 % loss has no single outcome. The row loses every "
+    "5th frame of each message id instead (20 %, never two in a row).",
+    "`px4_reboot`, `position_frozen`: flown on real PX4 since 2026-12-17 (a fresh PX4 on the same instance; the "
+    "relay's `freeze_ids` repeating the position frames).",
     "`arming_refused`: the refusal reaches the operator as MAVSDK's `COMMAND_DENIED`; PX4's own reason "
     "(its STATUSTEXT, e.g. the failed pre-arm check) is not read by the daemon.",
     "`gcs_posctl`: with no manual control input PX4 refuses POSCTL in flight (and takes it on the ground, "

@@ -42,14 +42,16 @@ OFFBOARD = "OFFBOARD"
 ALT_M = 3.0
 EKF_HEIGHT_SLACK_M = 1.0   # PX4's EKF height is 0.1-0.8 m off the truth
 # Hover judged against the truth: PX4's EKF wanders against it within a flight and the daemon flies
-# the estimate. Measured 2026-12-17 (load ~2), 8 s hovers through the idle relay right after the
-# take-off: truth 0.64 and 1.43 m from the hover point (the first flight after PX4's boot: the
-# estimate itself moved 0.89 m, EKF-vs-truth offset changed 0.60 m), the same with 20 % loss
-# (1.42 m) or 50 % duplication (0.92 m). 1.5 m was no margin; the daemon's own share is judged on
-# its estimate (HOVER_TRACK_M).
-HOVER_TRUTH_M = 2.0
+# the estimate. Measured 2026-12-17, hovers through the relay right after the take-off, from the
+# hover point: clean 0.64 and 1.43 m in 8 s (the first flight after PX4's boot: the estimate itself
+# moved 0.89 m, the EKF-vs-truth offset 0.60 m), 0.63-1.55 m in 8 s under 20 % loss, 50 %
+# duplication, 20 % reordering or 50 ms delay (load 2-12), 1.97 m after 12 s of degraded_link. So
+# the truth only bounds a fly-away, with PX4's own slack (2.5 m, as for PX4's Hold in the sigkill
+# row); the daemon's share is judged on its estimate against its setpoint (HOVER_TRACK_M), and
+# degraded_link judges each 3 s phase from where it began.
+HOVER_TRUTH_M = 2.5
 # The daemon's tracking in a hover: |estimate - its position setpoint| from its status. Clean and
-# under 20 % loss / 50 % duplication: 0.50-0.56 m max (2026-12-17).
+# under the link faults above: 0.24-0.68 m max (2026-12-17).
 HOVER_TRACK_M = 1.0
 
 
@@ -491,8 +493,8 @@ def row_degraded_link(ctx: Ctx) -> Result:
         with TrackWatch(d) as tw:
             rec = stays(px4, OFFBOARD, 3.0, f"under {what}")
         track = tw.check(HOVER_TRACK_M, f"under {what}")
-        devs.append(f"{what} {max(dist(s.pos_ned, hover.pos_ned) for s in rec):.2f} m (tracking {track:.2f} m)")
-        hovered_within(rec, hover.pos_ned, HOVER_TRUTH_M)
+        devs.append(f"{what} {max(dist(s.pos_ned, rec[0].pos_ned) for s in rec):.2f} m (tracking {track:.2f} m)")
+        hovered_within(rec, rec[0].pos_ned, HOVER_TRUTH_M)
     relay.clear()
     check(not failsafe_reasons(d), f"failsafe under a degraded link: {failsafe_reasons(d)}")
     check(alive(d)["state"] == "engaged", "not engaged after the degraded phases")
@@ -649,7 +651,7 @@ ROWS: tuple[Row, ...] = (
     Row("gcs_hold", "ground station switches to Hold", "`commander mode auto:loiter` in PX4 (what a GCS's DO_SET_MODE ends in)",
         "PX4 Hold; daemon released (vehicle_taken_over), not fought for 3 s", 1.0, row_gcs_hold),
     Row("gcs_posctl", "ground station switches to Position", "`commander mode posctl` in PX4",
-        "PX4 refuses POSCTL with no manual control input (no RC/joystick here): stays OFFBOARD, daemon keeps flying (within 2 m, truth)", None, row_gcs_posctl),
+        "PX4 refuses POSCTL with no manual control input (no RC/joystick here): stays OFFBOARD, daemon keeps flying (within 2.5 m, truth)", None, row_gcs_posctl),
     Row("loop_stall", "event loop stalled 0.9 s", "loop_stall_s 0.4; SIGUSR1 -> time.sleep(0.9) inside the daemon's event loop (tests/px4/stall_probe.py)",
         "watchdog thread -> Hold during the stall (within 0.7 s of its start, before PX4's 1 s offboard loss could), loop_stalled; PX4 logs no failsafe; no re-take", 0.7, row_loop_stall),
     Row("link_loss_short", "telemetry lost 0.8 s", "relay: PX4 -> daemon blackholed 0.8 s (setpoints still reach PX4)",
@@ -665,15 +667,15 @@ ROWS: tuple[Row, ...] = (
     Row("delay_200ms", "link delayed 200 ms each way", "relay: delay_s 0.2 both directions",
         "0.4 s round trip (PING) > link_latency_max_s 0.15: link_latency -> Hold", 6.0, row_delay_200ms),
     Row("delay_50ms", "link delayed 50 ms each way", "relay: delay_s 0.05 both directions, 8 s",
-        "0.1 s round trip < 0.15: keeps flying OFFBOARD, no failsafe, within 2 m (truth) and 1 m of its setpoint (estimate)", None, row_delay_50ms),
+        "0.1 s round trip < 0.15: keeps flying OFFBOARD, no failsafe, within 2.5 m (truth) and 1 m of its setpoint (estimate)", None, row_delay_50ms),
     Row("packet_loss_20", "packet loss 20 %", "relay: every 5th frame of each message id lost, both directions (drop_1_in 5: never two heartbeats in a row), 8 s",
-        "keeps flying OFFBOARD, no failsafe, within 2 m (truth) and 1 m of its setpoint (estimate) (a 0.5 s gap needs ~20 losses in a row)", None, row_packet_loss_20),
+        "keeps flying OFFBOARD, no failsafe, within 2.5 m (truth) and 1 m of its setpoint (estimate) (a 0.5 s gap needs ~20 losses in a row)", None, row_packet_loss_20),
     Row("duplication_50", "datagrams duplicated 50 %", "relay: dup_pct 50 both directions, 8 s",
-        "keeps flying OFFBOARD, no failsafe, within 2 m (truth) and 1 m of its setpoint (estimate)", None, row_duplication_50),
+        "keeps flying OFFBOARD, no failsafe, within 2.5 m (truth) and 1 m of its setpoint (estimate)", None, row_duplication_50),
     Row("reorder_20", "datagrams reordered 20 %", "relay: reorder_pct 20 both directions (held back past the next), 8 s",
-        "keeps flying OFFBOARD, no failsafe, within 2 m (truth) and 1 m of its setpoint (estimate)", None, row_reorder_20),
+        "keeps flying OFFBOARD, no failsafe, within 2.5 m (truth) and 1 m of its setpoint (estimate)", None, row_reorder_20),
     Row("degraded_link", "loss, duplication, reordering, delay, then a cut", "relay, both ways, 3 s each: 20 % loss (every 5th frame of each id), 50 % dup, 20 % reorder, 50 ms delay; then blackholed 2 s",
-        "keeps flying OFFBOARD within 2 m (truth) and 1 m of its setpoint (estimate) through the four; the cut -> PX4's offboard loss Hold within COM_OF_LOSS_T + 0.5 s, not re-taken", 1.5, row_degraded_link),
+        "keeps flying OFFBOARD within 2.5 m (truth) and 1 m of its setpoint (estimate) through the four; the cut -> PX4's offboard loss Hold within COM_OF_LOSS_T + 0.5 s, not re-taken", 1.5, row_degraded_link),
     Row("px4_reboot", "PX4 restarted mid-flight", "PX4's process stopped in a hover, a fresh PX4 started on the same instance (on the ground)",
         "daemon leaves engaged, re-attaches in standby without touching the new PX4 (0 setpoints, Hold, disarmed, 3 s); a take-off on request flies it", None, row_px4_reboot),
     Row("battery_drain", "battery drained by PX4's simulator", "SIM_BAT_MIN_PCT 0, SIM_BAT_DRAIN 30 s in flight",
