@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -32,7 +33,7 @@ from typing import Any, Callable, Iterator
 
 from daemon.px4sitl.daemon_run import DaemonRun, run_daemon
 from daemon.px4sitl.ground_truth import Truth
-from daemon.px4sitl.launcher import Px4Sitl
+from daemon.px4sitl.launcher import Px4Sitl, start_px4
 from daemon.px4sitl.relay import Relay
 
 HOLD = "AUTO_LOITER"
@@ -40,9 +41,18 @@ LAND = "AUTO_LAND"
 OFFBOARD = "OFFBOARD"
 ALT_M = 3.0
 EKF_HEIGHT_SLACK_M = 1.0   # PX4's EKF height is 0.1-0.8 m off the truth
-# Hover judged against the truth: PX4's EKF wanders about a metre horizontally against it within a
-# flight (a clean 5-8 s hover showed up to 0.9 m), and the daemon flies the estimate.
-HOVER_TRUTH_M = 1.5
+# Hover judged against the truth: PX4's EKF wanders against it within a flight and the daemon flies
+# the estimate. Measured 2026-12-17, hovers through the relay right after the take-off, from the
+# hover point: clean 0.64 and 1.43 m in 8 s (the first flight after PX4's boot: the estimate itself
+# moved 0.89 m, the EKF-vs-truth offset 0.60 m), 0.63-1.55 m in 8 s under 20 % loss, 50 %
+# duplication, 20 % reordering or 50 ms delay (load 2-12), 1.97 m after 12 s of degraded_link. So
+# the truth only bounds a fly-away, with PX4's own slack (2.5 m, as for PX4's Hold in the sigkill
+# row); the daemon's share is judged on its estimate against its setpoint (HOVER_TRACK_M), and
+# degraded_link judges each 3 s phase from where it began.
+HOVER_TRUTH_M = 2.5
+# The daemon's tracking in a hover: |estimate - its position setpoint| from its status. Clean and
+# under the link faults above: 0.24-0.68 m max (2026-12-17).
+HOVER_TRACK_M = 1.0
 
 
 class RowFailed(AssertionError):
@@ -159,6 +169,41 @@ def hovered_within(rec: list[Truth], p0: tuple[float, float, float], bound_m: fl
     dev = max(dist(s.pos_ned, p0) for s in rec)
     check(dev <= bound_m, f"moved {dev:.2f} m > {bound_m:g} m from the hover point (truth)")
     return dev
+
+
+class TrackWatch:
+    """Polls the daemon's status (10 Hz, a thread) while a fault is on: the largest distance
+    between its position estimate and its position setpoint, i.e. how well it flies what it
+    believes, apart from the EKF's wander against the truth."""
+
+    def __init__(self, d: DaemonRun) -> None:
+        self.d = d
+        self.errs: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="track-watch", daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with contextlib.suppress(Exception):  # a status that cannot be had is no sample
+                st = self.d.status()
+                sp = (st.get("setpoint") or {}).get("pos_sp_ned")
+                if sp and st.get("position_ned"):
+                    self.errs.append(dist(st["position_ned"], sp))
+            self._stop.wait(0.1)
+
+    def __enter__(self) -> "TrackWatch":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10.0)
+
+    def check(self, bound_m: float, what: str) -> float:
+        check(len(self.errs) >= 5, f"{what}: only {len(self.errs)} status samples with a position setpoint")
+        worst = max(self.errs)
+        check(worst <= bound_m, f"{what}: estimate {worst:.2f} m from the daemon's setpoint > {bound_m:g} m")
+        return worst
 
 
 def failsafe_reasons(d: DaemonRun) -> tuple[str, ...]:
@@ -367,9 +412,32 @@ def row_delay_200ms(ctx: Ctx) -> Result:
     relay.clear()
     stays(px4, HOLD, 3.0, "after the delay ended")
     reasons = failsafe_reasons(d)
-    check(any(r in ("link_latency", "position_stale", "attitude_stale") for r in reasons), f"failsafe reasons {reasons}")
+    # samples keep coming, 0.2 s late (an age under position_stale_s): only the round trip shows it
+    check(reasons[:1] == ("link_latency",), f"failsafe reasons {reasons} (want link_latency first)")
     alive(d)
-    return Result(True, dt, "daemon failsafe -> Hold", reasons)
+    return Result(True, dt, "link_latency -> Hold", reasons)
+
+
+def row_position_frozen(ctx: Ctx) -> Result:
+    """ODOMETRY and LOCAL_POSITION_NED keep arriving but repeat one frame (the relay's freeze_ids:
+    same bytes, so the same vehicle timestamp: a frozen estimate). The daemon drops a repeated
+    timestamp, so the estimate's age grows: position_stale (0.5 s here) -> Hold."""
+    px4 = ctx.px4
+    relay, d, hover = _relay_fly(ctx)
+    with px4.truth.record() as rec:
+        t0 = px4.truth.truth().t_s
+        relay.set_fault("down", freeze_ids=["ODOMETRY", "LOCAL_POSITION_NED"])
+        dt = reach_mode(px4, (HOLD,), t0, 1.0, rec)
+        px4.truth.sleep_sim(1.0)
+    relay.clear()
+    stays(px4, HOLD, 3.0, "after the estimate moved again (no re-take)")
+    reasons = failsafe_reasons(d)
+    check(reasons[:1] == ("position_stale",), f"failsafe reasons {reasons} (want position_stale first)")
+    check(any(ev.get("event") == "position_timestamp_repeated" for ev in d.events()), "no position_timestamp_repeated in the log")
+    dev = hovered_within(rec, hover.pos_ned, HOVER_TRUTH_M)
+    alive(d)
+    s = relay.stats["down"]
+    return Result(True, dt, f"position_stale -> Hold; moved {dev:.2f} m (truth); {s.frozen} frames frozen", reasons)
 
 
 def _keeps_flying(ctx: Ctx, seconds: float, bound_m: float, **fault: Any) -> Result:
@@ -377,15 +445,17 @@ def _keeps_flying(ctx: Ctx, seconds: float, bound_m: float, **fault: Any) -> Res
     relay, d, hover = _relay_fly(ctx)
     relay.set_fault("both", **fault)
     try:
-        rec = stays(px4, OFFBOARD, seconds, f"under {fault}")
+        with TrackWatch(d) as tw:
+            rec = stays(px4, OFFBOARD, seconds, f"under {fault}")
     finally:
         relay.clear()
+    track = tw.check(HOVER_TRACK_M, f"under {fault}")
     dev = hovered_within(rec, hover.pos_ned, bound_m)
     st = alive(d)
     check(st["state"] == "engaged", f"daemon {st['state']}")
     check(not failsafe_reasons(d), f"failsafe {failsafe_reasons(d)}")
     s = relay.stats
-    return Result(True, None, f"kept flying OFFBOARD {seconds:g} s, max dev {dev:.2f} m (truth); relay "
+    return Result(True, None, f"kept flying OFFBOARD {seconds:g} s, max dev {dev:.2f} m (truth), tracking {track:.2f} m (estimate); relay "
                   f"down {s['down'].as_dict()} up {s['up'].as_dict()}", ())
 
 
@@ -394,7 +464,10 @@ def row_delay_50ms(ctx: Ctx) -> Result:
 
 
 def row_packet_loss_20(ctx: Ctx) -> Result:
-    return _keeps_flying(ctx, 8.0, HOVER_TRUTH_M, drop_pct=20)
+    # 20 % of every message id, never two in a row: random 20 % loss also loses two of PX4's 1 Hz
+    # heartbeats in a row now and then (a 3 s gap: MAVSDK's disconnect, the daemon's link_lost;
+    # measured 2026-12-17: link_lost 3.02 s into one such run), so it has no single outcome.
+    return _keeps_flying(ctx, 8.0, HOVER_TRUTH_M, drop_1_in=5)
 
 
 def row_duplication_50(ctx: Ctx) -> Result:
@@ -412,14 +485,16 @@ def row_degraded_link(ctx: Ctx) -> Result:
     link rows; the matrix flies each separately too."""
     px4 = ctx.px4
     relay, d, hover = _relay_fly(ctx)
-    phases = (("loss 20 %", {"drop_pct": 20}), ("dup 50 %", {"dup_pct": 50}), ("reorder 20 %", {"reorder_pct": 20}),
+    phases = (("loss 20 %", {"drop_1_in": 5}), ("dup 50 %", {"dup_pct": 50}), ("reorder 20 %", {"reorder_pct": 20}),
               ("delay 50 ms", {"delay_s": 0.05}))
     devs = []
     for what, fault in phases:
         relay.set_fault("both", **fault)
-        rec = stays(px4, OFFBOARD, 3.0, f"under {what}")
-        devs.append(f"{what} {max(dist(s.pos_ned, hover.pos_ned) for s in rec):.2f} m")
-        hovered_within(rec, hover.pos_ned, HOVER_TRUTH_M)
+        with TrackWatch(d) as tw:
+            rec = stays(px4, OFFBOARD, 3.0, f"under {what}")
+        track = tw.check(HOVER_TRACK_M, f"under {what}")
+        devs.append(f"{what} {max(dist(s.pos_ned, rec[0].pos_ned) for s in rec):.2f} m (tracking {track:.2f} m)")
+        hovered_within(rec, rec[0].pos_ned, HOVER_TRUTH_M)
     relay.clear()
     check(not failsafe_reasons(d), f"failsafe under a degraded link: {failsafe_reasons(d)}")
     check(alive(d)["state"] == "engaged", "not engaged after the degraded phases")
@@ -433,6 +508,43 @@ def row_degraded_link(ctx: Ctx) -> Result:
     stays(px4, HOLD, 3.0, "after the link returned (no re-take)")
     not_engaged(d, "after the cut")
     return Result(True, dt, f"kept flying (max dev: {', '.join(devs)}); cut -> PX4 Hold; not re-taken", failsafe_reasons(d))
+
+
+def row_px4_reboot(ctx: Ctx) -> Result:
+    """PX4 dies mid-flight (its process stopped) and a fresh PX4 boots on the same instance (same
+    ports, system id, fresh parameters; SIH starts it on the ground): the daemon stops commanding,
+    re-attaches to the new PX4 in standby without touching it (no arm, no setpoint, PX4 stays in
+    its boot Hold), and flies it again only when asked (a new take-off)."""
+    px4 = ctx.px4
+    d, _ = fly(ctx)
+    inst, params = px4.instance, dict(px4.boot_params)
+    px4.mark_dirty("rebooted by the px4_reboot row")
+    px4.close()
+    t_kill = time.monotonic()
+    # no PX4, so no PX4 clock: a wall bound, generous (MAVSDK's disconnect alone is 3 s)
+    st = alive(d)
+    while st["state"] == "engaged" and time.monotonic() - t_kill < 15.0:
+        time.sleep(0.1)
+        st = alive(d)
+    t_left = time.monotonic() - t_kill
+    check(st["state"] != "engaged", "still engaged 15 s after PX4 died")
+    reasons = failsafe_reasons(d)
+    new = ctx.stack.enter_context(start_px4(params=params, preferred_instance=inst))
+    check(new.instance == inst, f"instance {inst} was taken meanwhile (got {new.instance}): the daemon listens on {inst}'s port")
+    d.px4 = new
+    ctx.px4 = new
+    st = d.wait_status(lambda s: s["state"] == "standby" and bool(s.get("connected")) and s.get("position_ned") is not None
+                       and s.get("flight_mode") not in (None, "UNKNOWN"), 40.0, "re-attached to the rebooted PX4")
+    sent = st["loop"]["setpoints_sent"]
+    rec = stays(new, HOLD, 3.0, "the rebooted PX4 (the daemon must not touch it)")
+    check(not any(s.armed for s in rec), "the rebooted PX4 got armed")
+    st = alive(d)
+    check(st["state"] == "standby", f"daemon {st['state']} beside the rebooted PX4")
+    check(st["loop"]["setpoints_sent"] == sent, f"{st['loop']['setpoints_sent'] - sent} setpoints sent to the rebooted PX4")
+    d.wait_ready()
+    takeoff(new, d)  # re-engaged on request: flies the new PX4
+    return Result(True, None, f"left engaged {t_left:.1f} s (wall) after PX4 died ({', '.join(reasons) or 'no failsafe'}); "
+                  f"re-attached in standby, 0 setpoints and PX4 in Hold for 3 s; take-off on request flew it", reasons)
 
 
 def row_battery(ctx: Ctx) -> Result:
@@ -539,7 +651,7 @@ ROWS: tuple[Row, ...] = (
     Row("gcs_hold", "ground station switches to Hold", "`commander mode auto:loiter` in PX4 (what a GCS's DO_SET_MODE ends in)",
         "PX4 Hold; daemon released (vehicle_taken_over), not fought for 3 s", 1.0, row_gcs_hold),
     Row("gcs_posctl", "ground station switches to Position", "`commander mode posctl` in PX4",
-        "PX4 refuses POSCTL with no manual control input (no RC/joystick here): stays OFFBOARD, daemon keeps flying (within 1.5 m, truth)", None, row_gcs_posctl),
+        "PX4 refuses POSCTL with no manual control input (no RC/joystick here): stays OFFBOARD, daemon keeps flying (within 2.5 m, truth)", None, row_gcs_posctl),
     Row("loop_stall", "event loop stalled 0.9 s", "loop_stall_s 0.4; SIGUSR1 -> time.sleep(0.9) inside the daemon's event loop (tests/px4/stall_probe.py)",
         "watchdog thread -> Hold during the stall (within 0.7 s of its start, before PX4's 1 s offboard loss could), loop_stalled; PX4 logs no failsafe; no re-take", 0.7, row_loop_stall),
     Row("link_loss_short", "telemetry lost 0.8 s", "relay: PX4 -> daemon blackholed 0.8 s (setpoints still reach PX4)",
@@ -550,18 +662,22 @@ ROWS: tuple[Row, ...] = (
         "link_lost -> Hold within link_lost_s + 1 s", 4.0, row_heartbeat_loss),
     Row("position_loss", "position stream lost", "relay: ODOMETRY and LOCAL_POSITION_NED frames dropped",
         "position_stale -> Hold", 1.0, row_odometry_loss),
+    Row("position_frozen", "position frozen (same message repeated)", "relay: ODOMETRY and LOCAL_POSITION_NED frames replaced by the first one after the injection (freeze_ids)",
+        "repeated vehicle timestamps dropped -> position_stale (0.5 s) -> Hold within 1 s; no re-take", 1.0, row_position_frozen),
     Row("delay_200ms", "link delayed 200 ms each way", "relay: delay_s 0.2 both directions",
-        "0.4 s round trip > link_latency_max_s 0.15: daemon failsafe -> Hold", 6.0, row_delay_200ms),
+        "0.4 s round trip (PING) > link_latency_max_s 0.15: link_latency -> Hold", 6.0, row_delay_200ms),
     Row("delay_50ms", "link delayed 50 ms each way", "relay: delay_s 0.05 both directions, 8 s",
-        "0.1 s round trip < 0.15: keeps flying OFFBOARD within 1.5 m (truth), no failsafe", None, row_delay_50ms),
-    Row("packet_loss_20", "packet loss 20 %", "relay: drop_pct 20 both directions, 8 s",
-        "keeps flying OFFBOARD within 1.5 m (truth), no failsafe (a 0.5 s gap needs ~20 losses in a row)", None, row_packet_loss_20),
+        "0.1 s round trip < 0.15: keeps flying OFFBOARD, no failsafe, within 2.5 m (truth) and 1 m of its setpoint (estimate)", None, row_delay_50ms),
+    Row("packet_loss_20", "packet loss 20 %", "relay: every 5th frame of each message id lost, both directions (drop_1_in 5: never two heartbeats in a row), 8 s",
+        "keeps flying OFFBOARD, no failsafe, within 2.5 m (truth) and 1 m of its setpoint (estimate) (a 0.5 s gap needs ~20 losses in a row)", None, row_packet_loss_20),
     Row("duplication_50", "datagrams duplicated 50 %", "relay: dup_pct 50 both directions, 8 s",
-        "keeps flying OFFBOARD within 1.5 m, no failsafe", None, row_duplication_50),
+        "keeps flying OFFBOARD, no failsafe, within 2.5 m (truth) and 1 m of its setpoint (estimate)", None, row_duplication_50),
     Row("reorder_20", "datagrams reordered 20 %", "relay: reorder_pct 20 both directions (held back past the next), 8 s",
-        "keeps flying OFFBOARD within 1.5 m, no failsafe", None, row_reorder_20),
-    Row("degraded_link", "loss, duplication, reordering, delay, then a cut", "relay, both ways, 3 s each: 20 % loss, 50 % dup, 20 % reorder, 50 ms delay; then blackholed 2 s",
-        "keeps flying OFFBOARD within 1.5 m through the four; the cut -> PX4's offboard loss Hold within COM_OF_LOSS_T + 0.5 s, not re-taken", 1.5, row_degraded_link),
+        "keeps flying OFFBOARD, no failsafe, within 2.5 m (truth) and 1 m of its setpoint (estimate)", None, row_reorder_20),
+    Row("degraded_link", "loss, duplication, reordering, delay, then a cut", "relay, both ways, 3 s each: 20 % loss (every 5th frame of each id), 50 % dup, 20 % reorder, 50 ms delay; then blackholed 2 s",
+        "keeps flying OFFBOARD within 2.5 m (truth) and 1 m of its setpoint (estimate) through the four; the cut -> PX4's offboard loss Hold within COM_OF_LOSS_T + 0.5 s, not re-taken", 1.5, row_degraded_link),
+    Row("px4_reboot", "PX4 restarted mid-flight", "PX4's process stopped in a hover, a fresh PX4 started on the same instance (on the ground)",
+        "daemon leaves engaged, re-attaches in standby without touching the new PX4 (0 setpoints, Hold, disarmed, 3 s); a take-off on request flies it", None, row_px4_reboot),
     Row("battery_drain", "battery drained by PX4's simulator", "SIM_BAT_MIN_PCT 0, SIM_BAT_DRAIN 30 s in flight",
         "daemon battery_low (15 %) -> PX4 Land, landed and disarmed", 40.0, row_battery),
     Row("geofence", "the daemon's geofence breached", "fence north_m max 3 m ahead; `ctl velocity 1 0 0 --for 8`",
@@ -572,7 +688,6 @@ ROWS: tuple[Row, ...] = (
 
 # sim rows that real PX4 SITL cannot produce without changing PX4 (name: why)
 SIM_ONLY: dict[str, str] = {
-    "position_frozen": "not flown: EKF2 does not repeat a timestamp; the relay would have to rewrite ODOMETRY's content (not built)",
     "estimate_jump_reset": "not flown: needs an EKF2 reset on demand (the sim's estimate_jump); none tried from outside PX4",
     "estimate_small_reset": "as estimate_jump_reset",
     "estimate_jump_no_reset": "as estimate_jump_reset",
@@ -580,7 +695,6 @@ SIM_ONLY: dict[str, str] = {
     "pilot_rc_override": "not flown: no RC in this SITL (the override needs stick input, an RC or MANUAL_CONTROL)",
     "offboard_refused": "sim row injects at the daemon's vehicle boundary: PX4 does not refuse OFFBOARD while setpoints stream",
     "hold_refused": "sim row injects at the daemon's vehicle boundary: PX4 does not refuse Hold with a valid position",
-    "px4_reboot": "not flown here (PX4 restarted under the daemon: a later addition)",
     "motor_failure": "not flown: PX4's `failure motor` (SYS_FAILURE_EN) against SIH not tried here",
     "strong_gust": "not flown: no wind injection into SIH tried here",
     "reload_broken": "vehicle-independent (config reload): the sim row covers it",

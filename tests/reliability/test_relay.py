@@ -106,3 +106,52 @@ def test_delay_duplicate_reorder(link) -> None:
         px4.sendto(bytes([k]), relay_addr)
         time.sleep(0.02)
     assert _recv_all(daemon) == [b"\x01", b"\x00", b"\x03", b"\x02"]
+
+
+def test_drop_1_in_loses_every_nth_frame_of_each_message_id(link) -> None:
+    """drop_1_in=5: 20 % of each message id, never two in a row (PX4's 1 Hz HEARTBEAT keeps a
+    gap of at most 2 s), counted per id even when frames share a datagram."""
+    px4, relay, daemon, relay_addr = link
+    mav = mavlink.MAVLink(None, srcSystem=1)
+    relay.set_fault("down", drop_1_in=5)
+    od, hb = msg_id("ODOMETRY"), msg_id("HEARTBEAT")
+    for _ in range(2):
+        px4.sendto(_frame(mav, "odometry"), relay_addr)
+    for _ in range(10):  # heartbeat + odometry packed in one datagram, as PX4 does
+        px4.sendto(_frame(mav, "heartbeat") + _frame(mav, "odometry"), relay_addr)
+    ids = [[m for m, _ in split_frames(g)] for g in _recv_all(daemon)]
+    assert ids == [[od], [od],  # odometry 1-2
+                   [hb, od], [hb, od], [hb],  # odometry 5 lost
+                   [hb, od], [od],  # heartbeat 5 lost
+                   [hb, od], [hb, od], [hb],  # odometry 10 lost
+                   [hb, od], [od]]  # heartbeat 10 lost
+    assert relay.stats["down"].frames_dropped == 4
+    relay.clear()
+    px4.sendto(_frame(mav, "heartbeat"), relay_addr)
+    assert len(_recv_all(daemon)) == 1
+
+
+def test_freeze_ids_repeats_the_first_frame_after_the_injection(link) -> None:
+    """freeze_ids: an estimate that keeps arriving but never changes (EKF2 frozen), others untouched."""
+    px4, relay, daemon, relay_addr = link
+    mav = mavlink.MAVLink(None, srcSystem=1)
+
+    def odom(t_us: int) -> bytes:
+        return mav.odometry_encode(t_us, 1, 12, 0.0, 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [float("nan")] * 21,
+                                   [float("nan")] * 21).pack(mav)
+
+    relay.set_fault("down", freeze_ids=["ODOMETRY"])
+    sent = [odom(1000 * (i + 1)) + _frame(mav, "heartbeat") for i in range(4)]
+    for dg in sent:
+        px4.sendto(dg, relay_addr)
+    got = _recv_all(daemon)
+    assert len(got) == 4
+    first_odom = split_frames(sent[0])[0][1]
+    for g, dg in zip(got, sent):
+        (m1, f1), (m2, f2) = split_frames(g)
+        assert (m1, f1) == (msg_id("ODOMETRY"), first_odom)  # the same bytes: the same timestamp
+        assert f2 == split_frames(dg)[1][1]  # the heartbeat as sent
+    assert relay.stats["down"].frozen == 4
+    relay.clear()
+    px4.sendto(sent[3], relay_addr)
+    assert _recv_all(daemon) == [sent[3]]
