@@ -636,6 +636,11 @@ class Vehicle:
         if odom is None or now - t_odom > 0.5:
             lpn, t_lpn = self.lpn.get()
             if lpn is not None and t_lpn > t_odom:
+                if odom is not None:
+                    # LOCAL_POSITION_NED carries no reset counter: standing in for a stalled
+                    # ODOMETRY it keeps ODOMETRY's, or the switch of message (and back) would read
+                    # as two estimator resets and the law would shift its setpoints by the difference
+                    lpn = dataclasses.replace(lpn, reset_counter=odom.reset_counter)
                 odom, t_odom, from_odometry = lpn, t_lpn, False
         att, t_att = self.att.get()
         q = att[0] if att else None
