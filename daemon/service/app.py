@@ -219,6 +219,7 @@ class App:
         self._gcs_budget = N.Budget()
         self._ground = GroundContactState()  # the daemon's land: PX4's ground-contact stage
         self._ground_t = -math.inf  # law output time the stage was last stepped on
+        self._ground_vt = -math.inf  # vehicle time (estimate timestamp) of that step
 
     # ------------------------------------------------------------------ lifecycle
     async def run(self) -> int:
@@ -476,17 +477,21 @@ class App:
         output): from then on idle thrust until the vehicle disarms or the task changes."""
         src = self.source
         if src is None or src.kind != "land" or self.sv.mode != Mode.AUTO or state is None:
-            self._ground, self._ground_t = GroundContactState(), -math.inf
+            self._ground, self._ground_t, self._ground_vt = GroundContactState(), -math.inf, -math.inf
             return False
         if out is self._out_fresh and self._law_mono == self._ground_t:
             return self._ground.contact
         p = self.controller.params
-        dt = max(0.0, self._law_mono - self._ground_t) if math.isfinite(self._ground_t) else 0.0
-        self._ground_t = self._law_mono
+        # Time on the vehicle's clock (the estimates' own timestamps), like PX4's land detector:
+        # the wall time between two law runs shrinks or stretches with the host's load. A gap is
+        # counted up to 0.25 s (missed samples: the condition is only seen at both ends).
+        vt = state.t_s
+        dt = vt - self._ground_vt if math.isfinite(self._ground_vt) and math.isfinite(vt) else 0.0
+        self._ground_t, self._ground_vt = self._law_mono, vt
         v = np.asarray(state.vel_ned, dtype=float).tolist()
         was = self._ground.contact
-        self._ground = ground_contact_step(self._ground, float(np.asarray(out.vel_sp_ned)[2]), (v[0], v[1], v[2]), min(dt, 0.1),
-                                           p.land_speed, p.lnd_z_vel_max, p.lnd_xy_vel_max)
+        self._ground = ground_contact_step(self._ground, float(np.asarray(out.vel_sp_ned)[2]), (v[0], v[1], v[2]),
+                                           min(max(dt, 0.0), 0.25), p.land_speed, p.lnd_z_vel_max, p.lnd_xy_vel_max)
         if self._ground.contact and not was:
             log.info("land_ground_contact", action="idle thrust", thrust=LAND_IDLE_THRUST, after_s=round(self._ground.since_s, 3))
         return self._ground.contact
@@ -638,7 +643,11 @@ class App:
             armable=snap.armable,
             home_ok=snap.home_ok,
             arm_problems=self.vehicle.arm_problems(now) if not snap.armable else (),
+            health_reported=self._health_reported(snap),
         )
+
+    def _health_reported(self, snap: tm.Snapshot) -> bool:
+        return snap.armable or (snap.health_known and tm.health_reported(self.vehicle.health.get()[0]))
 
     # ------------------------------------------------------------------ supervisor actions
     def _apply(self, st: S.Step, now: float) -> None:
@@ -879,7 +888,7 @@ class App:
             "position_age_s": snap.odom_age_s if snap else None,
             "link_rtt_ms": self.vehicle.last_rtt_s() * 1e3 if self.vehicle.rtts else None,
             "battery_pct": snap.battery_pct if snap else None,
-            "vehicle_ready": {"armable": snap.armable, "home_ok": snap.home_ok,
+            "vehicle_ready": {"armable": snap.armable, "home_ok": snap.home_ok, "health_reported": self._health_reported(snap),
                               "arm_problems": list(self.vehicle.arm_problems()) if not snap.armable else []} if snap else None,
             "setpoint": {
                 "kind": src.kind if src else None,

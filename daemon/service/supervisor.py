@@ -73,7 +73,7 @@ class Limits:
     tilt_max_deg: float | None = 60.0
     battery_land_pct: float | None = 15.0
     link_lost_s: float | None = 1.5
-    link_latency_max_s: float | None = 0.15  # round trip measured with TIMESYNC
+    link_latency_max_s: float | None = 0.15  # round trip measured with PING
     rc_lost_s: float | None = 0.5
     geofence_north_m: tuple[float, float] | None = None
     geofence_east_m: tuple[float, float] | None = None
@@ -97,7 +97,7 @@ class Observation:
     att_age_s: float = math.inf
     att_valid: bool = True  # the attitude sample is a rotation (finite unit quaternion)
     link_age_s: float = math.inf  # since the last heartbeat
-    link_rtt_s: float = math.nan  # round trip, least of the last 3 TIMESYNC answers (NaN: not measured)
+    link_rtt_s: float = math.nan  # round trip, least of the last 3 PING answers (NaN: not measured)
     reset_jump_m: float = 0.0  # size of an estimator reset seen this tick
     estimate_jump_m: float = 0.0  # position change the velocity does not explain, without a reset counter change
     tilt_deg: float = 0.0
@@ -116,6 +116,7 @@ class Observation:
     armable: bool = True
     home_ok: bool = True
     arm_problems: tuple[str, ...] = ()
+    health_reported: bool = True  # PX4 has sent its health (SYS_STATUS) since we connected
 
 
 @dataclass(frozen=True)
@@ -316,8 +317,12 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
         return f"will not arm in flight mode {obs.flight_mode}"
     if not obs.armed and not obs.armable:
         # PX4 would refuse the arm: say so now, in PX4's words, instead of accepting and failing
-        why = "; ".join(obs.arm_problems) if obs.arm_problems else "its pre-arm checks fail (SYS_STATUS)"
-        return f"{PX4_NOT_READY}: {why}"
+        if obs.arm_problems:
+            return f"{PX4_NOT_READY}: {'; '.join(obs.arm_problems)}"
+        if not obs.health_reported:
+            # nothing is wrong that we know of: PX4 has not told us yet (right after connecting)
+            return f"{PX4_HEALTH_UNKNOWN} (no SYS_STATUS since the daemon connected; in standby it comes at 1 Hz): try again in a few seconds"
+        return f"{PX4_NOT_READY}: its pre-arm checks fail (SYS_STATUS)"
     if not obs.armed and not obs.home_ok:
         return f"{PX4_NOT_READY}: no home position yet"
     if not obs.pos_valid:
@@ -341,6 +346,7 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
 
 
 PX4_NOT_READY = "PX4 is not ready to arm"  # refusals starting with this come from the vehicle's side
+PX4_HEALTH_UNKNOWN = "PX4's health has not been reported yet"  # not PX4's refusal: it has not spoken
 
 
 def failsafe_text(reason: str, action: str) -> str:

@@ -46,12 +46,31 @@ def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp
     tr = takeoff(px4, d, 3.0)
     assert dist_xy(tr.pos_ned, t_ground.pos_ned) < 1.0, "take-off drifted sideways"
 
-    # hover: 5 s of PX4 time in OFFBOARD, within a metre (truth) of where it settled
+    # hover: 5 s of PX4 time in OFFBOARD. The altitude hold is judged in the estimate the daemon
+    # flies (within 0.3 m of its setpoint); the truth only within the EKF's height slack of the
+    # target: right after a take-off PX4's EKF height is still settling, and the truth was seen
+    # to climb 1.1-1.3 m in these 5 s while the estimate held 3 m (4 of 7 runs, 2026-12-17).
+    # The take-off is judged done a little short of the target (PX4's NAV_MC_ALT_RAD-like
+    # acceptance; on PX4 the estimate was 0.48 m short and closed it in ~3 s): hover from settled.
+    def settled(s_: dict) -> bool:
+        sp_ = (s_.get("setpoint") or {}).get("pos_sp_ned")
+        return bool(s_.get("position_ned") and sp_ and math.isfinite(sp_[2]) and abs(s_["position_ned"][2] - sp_[2]) < 0.15
+                    and abs(s_["velocity_ned"][2]) < 0.2)
+    d.wait_status(settled, 20.0, "settled at the take-off altitude (estimate)")
+    tr = px4.truth.truth()
+    est_dz: list[float] = []
     with px4.truth.record() as hover:
-        px4.truth.sleep_sim(5.0)
+        t_end = px4.truth.truth().t_s + 5.0
+        while px4.truth.truth().t_s < t_end:
+            s_ = d.status()
+            sp = (s_.get("setpoint") or {}).get("pos_sp_ned")
+            if s_.get("position_ned") and sp and math.isfinite(sp[2]):
+                est_dz.append(abs(s_["position_ned"][2] - sp[2]))
+            px4.truth.sleep_sim(0.2)
     assert all(s.mode == "OFFBOARD" and s.armed for s in hover)
     assert max(dist_xy(s.pos_ned, tr.pos_ned) for s in hover) < EKF_XY_SLACK_M
-    assert max(abs(s.alt_m - tr.alt_m) for s in hover) < 0.8
+    assert len(est_dz) >= 5 and max(est_dz) < 0.3, f"altitude hold in the estimate: {est_dz}"
+    assert max(abs(s.alt_m - ground - 3.0) for s in hover) < EKF_HEIGHT_SLACK_M + 0.5
 
     # goto 4 m north, 2 m east of the take-off point, 4 m up (the daemon's local NED = PX4's)
     st = d.status()
@@ -63,21 +82,27 @@ def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp
     tr = px4.truth.truth()
     assert abs(dist_xy(tr.pos_ned, t0.pos_ned) - math.hypot(4, 2)) < EKF_XY_SLACK_M, "goto: truth did not fly ~4.5 m"
 
-    # waypoints: a 3 m leg south-west and back, then the last point is where it stops
+    # waypoints: 6 m west, then back to the take-off point, where it stops. The first point is
+    # 5.4 m off the straight line from here to the last one, so a flight that skipped it
+    # (straight home) cannot pass the check below (bound 2 m).
+    first_est = (n0 + 4.0, e0 - 4.0)
     wp = tmp_path / "wp.yaml"
-    wp.write_text(f"points:\n  - [{n0 + 1:.2f}, {e0 - 1:.2f}, -3]\n  - [{n0:.2f}, {e0:.2f}, -3.5]\n"
+    wp.write_text(f"points:\n  - [{first_est[0]:.2f}, {first_est[1]:.2f}, -3]\n  - [{n0:.2f}, {e0:.2f}, -3.5]\n"
                   "cruise_speed_m_s: 2.0\nacceptance_radius_m: 0.5\n")
-    r = d.cli("waypoints", str(wp))
-    assert r.returncode == 0, r.stdout + r.stderr
-    with px4.truth.record() as wp_track:
+    st, tr = d.status(), px4.truth.truth()  # the estimate's frame against the truth's, now
+    first = (first_est[0] - (st["position_ned"][0] - tr.pos_ned[0]), first_est[1] - (st["position_ned"][1] - tr.pos_ned[1]))
+    with px4.truth.record() as wp_track:  # from before the command: the ctl waits until it arrived
+        r = d.cli("waypoints", str(wp))
+        assert r.returncode == 0 and r.stdout.startswith("ok waypoints: arrived at point 2 of 2"), r.stdout + r.stderr
         d.wait_status(lambda s: (s.get("setpoint") or {}).get("kind") == "waypoints"
-                      and (s.get("setpoint") or {}).get("auto_done") is True, 40.0, "waypoints done")
+                      and (s.get("setpoint") or {}).get("auto_done") is True, 60.0, "waypoints done")
         settled_at(px4, d, n0, e0, 20.0, "waypoints: last point")
-    # the truth passed near the first point on the way (it went there, not straight back)
-    first = (t_ground.pos_ned[0] + 1.0, t_ground.pos_ned[1] - 1.0)
-    # the daemon switches at acceptance_radius_m (0.5) in its estimate, which is up to the EKF's
-    # slack off the truth (a clean-clone CI run saw 1.87 m against a bound of 1.5)
-    assert min(dist_xy(s.pos_ned, (*first, 0)) for s in wp_track) < 0.5 + EKF_XY_SLACK_M
+    # the truth went to the first point (not straight back): the daemon switches at
+    # acceptance_radius_m (0.5) in its estimate, which drifts up to the EKF's slack off the truth
+    # during the legs (a clean-clone CI run saw 1.87 m); the straight line home is 5.4 m off it
+    passed = min(dist_xy(s.pos_ned, (*first, 0)) for s in wp_track)
+    print(f"waypoints: the truth passed {passed:.2f} m from the first point (bound {0.5 + EKF_XY_SLACK_M} m; straight home: 5.4 m)")
+    assert passed < 0.5 + EKF_XY_SLACK_M, f"waypoints: the truth passed {passed:.2f} m from the first point (skipped it?)"
 
     # velocity 1 m/s north for 3 s (the real command line), renewed by nobody: it moves north, and
     # a hold over the socket before its time to live runs out keeps the daemon engaged
