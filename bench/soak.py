@@ -47,7 +47,7 @@ Judged:
     .venv/bin/python bench/soak.py --vehicle px4 --minutes 10 --seed 1 --write-doc
 
 Exit status 0 when crashes=exceptions=stuck=restart_touched=0, the daemon exited 0 on SIGTERM,
-RSS grew less than --rss-max-mb and fds by at most 2. Last line: ``soak key=value ...``.
+RSS grew less than --rss-max-mb and fds by at most FD_SLACK (4). Last line: ``soak key=value ...``.
 """
 
 from __future__ import annotations
@@ -77,6 +77,14 @@ from daemon.sim.testing import SimError, start_sim  # noqa: E402
 DOC = os.path.join(ROOT, "docs", "RELIABILITY.md")
 SECTIONS = {"sim": ("<!-- soak:start -->", "<!-- soak:end -->", "Soak"),
             "px4": ("<!-- soak-px4:start -->", "<!-- soak-px4:end -->", "Soak against real PX4 SITL")}
+# Open fds that come and go with what the daemon is doing at the sample: the flight log being
+# written (one per engagement), a control-socket client being served, MAVSDK's sockets across a
+# reconnect. A leak grows with every command or fault (hundreds in a soak), far past this.
+FD_SLACK = 4
+# Open fds that come and go with what the daemon is doing at the sample: the flight log being
+# written (one per engagement), a control-socket client being served, MAVSDK's sockets across a
+# reconnect. A leak grows with every command or fault (hundreds in a soak), far past this.
+FD_SLACK = 4
 EXC_EVENTS = {"tick_failed", "controller_failed", "command_failed"}
 PX4_PARAMS = {"COM_OBL_RC_ACT": 5}  # PX4 holds when our setpoints stop (its default 0: Position/descend)
 
@@ -781,7 +789,7 @@ def main() -> int:
             args.restart_after = args.restart_every
     res = Soak(args).run()
     ok = (res["crashes"] == 0 and res["exceptions"] == 0 and res["stuck"] == 0 and res["restart_touched"] == 0
-          and res["exit_code"] == 0 and res["rss_growth_mb"] < args.rss_max_mb and res["fds_end"] - res["fds_start"] <= 2)
+          and res["exit_code"] == 0 and res["rss_growth_mb"] < args.rss_max_mb and res["fds_end"] - res["fds_start"] <= FD_SLACK)
     print(json.dumps(res, indent=1), file=sys.stderr)
     if args.write_doc:
         write_doc(soak_section(res, ok, args), args.vehicle)

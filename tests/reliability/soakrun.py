@@ -28,6 +28,7 @@ def assert_clean(p: subprocess.CompletedProcess[str], kv: dict[str, str], detail
     assert kv["restart_touched"] == "0", detail
     assert kv["exit_code"] == "0", detail
     assert float(kv["rss_growth_mb"]) < 20.0, detail
-    assert int(kv["fds_end"]) - int(kv["fds_start"]) <= 2, detail
+    # fds that come and go (bench/soak.py FD_SLACK: a flight log, a client, a reconnect); a leak is far more
+    assert int(kv["fds_end"]) - int(kv["fds_start"]) <= 4, detail
     assert int(kv["commands"]) >= 5 and int(kv["faults"]) >= 1, kv
     assert p.returncode == 0, detail
