@@ -146,6 +146,11 @@ STANDBY_PING_HZ = 1.0
 FAST_UP_TIMEOUT_S = 1.0  # an engage waits at most this for the control-rate samples
 
 
+# ODOMETRY's time (PX4's boot clock) going back by more than this means PX4 restarted; a smaller
+# step back is a reordered or duplicated old datagram, which put_estimate takes as it comes.
+REBOOT_TIME_BACK_S = 1.0
+
+
 def stream_plan(phase: str, rate_hz: float, standby_position_hz: float = STANDBY_POSITION_HZ,
                 unused_off: bool = True) -> list[tuple[int, float]]:
     """The SET_MESSAGE_INTERVAL requests (message id, Hz; -1 = off, 0 = the vehicle's default) for
@@ -186,6 +191,7 @@ class Vehicle:
         self._task: asyncio.Task | None = None
         self.connected = False
         self.connect_count = 0
+        self.reboots = 0  # vehicle restarts seen inside MAVSDK's 3 s heartbeat timeout (no disconnect)
         self.connected_event = asyncio.Event()
         self.streaming = False  # MAVSDK holds a setpoint of ours and re-sends it at 20 Hz
         self.stream_since_mono = math.inf
@@ -324,6 +330,26 @@ class Vehicle:
             except RuntimeError:  # the loop closed meanwhile (shutdown)
                 pass
 
+    def _call_in_loop(self, fn: Callable[..., None], *args: Any) -> None:
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            try:
+                loop.call_soon_threadsafe(fn, *args)
+            except RuntimeError:  # the loop closed meanwhile (shutdown)
+                pass
+
+    def _on_rebooted(self, before_s: float, after_s: float) -> None:
+        """PX4's clock went back: it restarted. A SITL (or a quick reboot) is heartbeating again
+        within MAVSDK's 3 s disconnect timeout, so no disconnect/connect is seen, yet the new
+        PX4 has its default streams and may have other parameters: do what a connect does."""
+        self.reboots += 1
+        log.warning("vehicle_rebooted", vehicle_t_s_before=round(before_s, 3), vehicle_t_s_now=round(after_s, 3),
+                    action="stream rates and parameter check again")
+        if self.connected:
+            asyncio.ensure_future(self._request_rates())
+            if self.on_connection_change:
+                self.on_connection_change(True)
+
     def _on_connected(self, connected: bool) -> None:
         if connected == self.connected:
             return
@@ -352,6 +378,8 @@ class Vehicle:
             self._quality_used = True
         t = time.monotonic()
         prev, _ = self.odom.get()
+        if prev is not None and od.t_s < prev.t_s - REBOOT_TIME_BACK_S:
+            self._call_in_loop(self._on_rebooted, prev.t_s, od.t_s)
         stored = tm.put_estimate(self.odom, od, t)
         if stored:
             self.odom_arrivals.append(t)

@@ -1,0 +1,64 @@
+"""The Vehicle boundary without MAVSDK: the snapshot's LOCAL_POSITION_NED stand-in, reboot detection."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from daemon.vehicle import telemetry as tm
+from daemon.vehicle.link import LinkConfig, Vehicle
+
+
+def _odom(t_s: float, x: float, counter: int) -> tm.Odometry:
+    return tm.Odometry(t_s=t_s, pos_ned=np.array([x, 0.0, -3.0]), vel_ned=np.zeros(3),
+                       q_ned_frd=np.array([1.0, 0.0, 0.0, 0.0]), reset_counter=counter, quality=100)
+
+
+def test_lpn_standing_in_keeps_odometrys_reset_counter() -> None:
+    v = Vehicle(LinkConfig())
+    v.odom.put(_odom(10.0, 1.0, 15), t_mono=100.0)
+    lpn = tm.decode_local_position_ned({"time_boot_ms": 10700, "x": 1.05, "y": 0.0, "z": -3.0, "vx": 0.0, "vy": 0.0, "vz": 0.0})
+    v.lpn.put(lpn, t_mono=100.7)
+    snap = v.snapshot(now_mono=100.8)  # ODOMETRY 0.8 s old: LOCAL_POSITION_NED stands in
+    assert snap.odom is not None and abs(float(snap.odom.pos_ned[0]) - 1.05) < 1e-9
+    # a change of message is not an estimator reset (PX4's counter was 15, LPN has none)
+    assert snap.odom.reset_counter == 15
+    # fresh ODOMETRY again: its own sample and counter
+    v.odom.put(_odom(10.9, 1.1, 15), t_mono=100.9)
+    snap = v.snapshot(now_mono=100.95)
+    assert snap.odom.reset_counter == 15 and abs(float(snap.odom.pos_ned[0]) - 1.1) < 1e-9
+
+
+class _Msg:
+    def __init__(self, t_s: float) -> None:
+        import json
+        self.fields_json = json.dumps({"time_usec": int(t_s * 1e6), "x": 0.0, "y": 0.0, "z": -1.0, "vx": 0.0, "vy": 0.0, "vz": 0.0,
+                                       "q": [1.0, 0.0, 0.0, 0.0], "reset_counter": 3, "quality": 100, "child_frame_id": 1})
+
+
+def test_a_vehicle_clock_going_back_is_a_reboot_and_redoes_the_connect_work() -> None:
+    """PX4 SITL restarted inside MAVSDK's 3 s heartbeat timeout: no disconnect is seen, so the
+    ODOMETRY clock going back is what tells; the stream rates and the parameter check are redone."""
+    import asyncio
+
+    async def go() -> tuple[int, list[str]]:
+        v = Vehicle(LinkConfig())
+        v._loop = asyncio.get_running_loop()
+        v.connected = True
+        done: list[str] = []
+
+        async def rates() -> None:
+            done.append("rates")
+        v._request_rates = rates  # type: ignore[method-assign]
+        v.on_connection_change = lambda c: done.append(f"connection_change {c}")
+        for t in (100.0, 100.02, 100.04):
+            v._on_odometry(_Msg(t), None)
+        v._on_odometry(_Msg(100.03), None)  # a reordered old datagram: not a reboot
+        await asyncio.sleep(0.05)
+        assert v.reboots == 0 and not done
+        v._on_odometry(_Msg(2.5), None)  # the new PX4's boot clock
+        await asyncio.sleep(0.05)
+        return v.reboots, done
+
+    reboots, done = asyncio.run(go())
+    assert reboots == 1
+    assert sorted(done) == ["connection_change True", "rates"]
