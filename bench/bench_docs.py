@@ -1,7 +1,7 @@
 """Refresh docs/BENCHMARKS.md in one command.
 
-    /work/venv/bin/python bench/bench_docs.py            # the short component benches (others' scripts)
-    /work/venv/bin/python bench/bench_docs.py --all      # + bench/runtime.py (60 s per rate, 10 min soak)
+    .venv/bin/python bench/bench_docs.py            # the short component benches (others' scripts)
+    .venv/bin/python bench/bench_docs.py --all      # + bench/runtime.py (60 s per rate, 10 min soak)
                                                          #   + bench/flight_quality.py (full set)
 
 Each script runs as its own process, one after the other (never in parallel: they would load
@@ -37,7 +37,7 @@ HEADER = """# Benchmarks
 
 Every figure here comes from a script under `bench/` that prints it (last line
 `name key=value ...`) and writes its own section of this file; rerun them all with
-`/work/venv/bin/python bench/bench_docs.py --all` (about 70 min: runtime 60 s per rate and a
+`.venv/bin/python bench/bench_docs.py --all` (about 70 min: runtime 60 s per rate and a
 10-min soak ~16 min, the full flight-quality set ~52 min), or one script with its own `--write-docs`.
 
 The machine these were measured on has 2 cores shared with other engineers' test runs: the
@@ -47,7 +47,7 @@ worse than on a quiet machine. They are to be rerun on a quieter machine."""
 
 def run(section: str, argv: list[str], what: str, timeout_s: float) -> bool:
     cmd = [PY] + argv
-    shown = "/work/venv/bin/python " + " ".join(argv)
+    shown = ".venv/bin/python " + " ".join(argv)
     load0 = B.loadavg()
     t0 = time.monotonic()
     try:

@@ -928,7 +928,7 @@ def main() -> int:
                 figs += plot(model, seed, flights)
         results[model] = per
     if args.write_docs:
-        cmd = ("/work/venv/bin/python bench/flight_quality.py " + " ".join(sys.argv[1:])).strip()
+        cmd = (".venv/bin/python bench/flight_quality.py " + " ".join(sys.argv[1:])).strip()
         B.write_section("flight_quality", docs_section(results, cmd, loads, figs))
     final: dict[str, Any] = {}
     for model, per in results.items():
