@@ -1,6 +1,6 @@
 """Where the PX4 SITL reference traces are: ``shared/data/px4-sitl-sih`` of the read-only
 ``shared/`` folder that sits beside the repository (CI lays a copy beside its clone).
-``PX4_SIH_DATA`` overrides; the workplace's own ``/work/shared`` is the last resort."""
+``PX4_SIH_DATA`` overrides."""
 
 from __future__ import annotations
 
@@ -14,9 +14,6 @@ _REPO = Path(__file__).resolve().parents[1]
 def _find() -> Path:
     if os.environ.get("PX4_SIH_DATA"):
         return Path(os.environ["PX4_SIH_DATA"])
-    for shared in (_REPO.parent / "shared", Path("/work/shared")):
-        if (shared / _SUBDIR).is_dir():
-            return shared / _SUBDIR
     return _REPO.parent / "shared" / _SUBDIR  # missing: tests fail naming this path
 
 
