@@ -35,6 +35,8 @@ from daemon.px4sitl.daemon_run import DaemonRun, run_daemon
 from daemon.px4sitl.ground_truth import Truth
 from daemon.px4sitl.launcher import Px4Sitl, start_px4
 from daemon.px4sitl.relay import Relay
+# the row's verdict and its check are the simulator matrix's: one Result shape for both tables
+from tests.reliability.matrix import Result, RowFailed, check
 
 HOLD = "AUTO_LOITER"
 LAND = "AUTO_LAND"
@@ -53,23 +55,6 @@ HOVER_TRUTH_M = 2.5
 # The daemon's tracking in a hover: |estimate - its position setpoint| from its status. Clean and
 # under the link faults above: 0.24-0.68 m max (2026-12-17).
 HOVER_TRACK_M = 1.0
-
-
-class RowFailed(AssertionError):
-    pass
-
-
-def check(cond: bool, msg: str) -> None:
-    if not cond:
-        raise RowFailed(msg)
-
-
-@dataclass
-class Result:
-    passed: bool
-    t_safe_s: float | None = None
-    detail: str = ""
-    reasons: tuple[str, ...] = ()
 
 
 @dataclass
