@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -159,6 +160,7 @@ def main() -> int:
     d = subprocess.Popen([sys.executable, "-m", "daemon", "run", "--config", cfg, "--connect", url, "--socket", sock],
                          stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
     results: list[dict[str, Any]] = []
+    ok = False
     try:
         end = time.monotonic() + 60
         while True:  # connected and armable
@@ -178,6 +180,7 @@ def main() -> int:
                 results.append(r)
                 print(json.dumps(r), flush=True)
                 time.sleep(3.0)  # PX4 refuses a re-arm right after a disarm for a moment
+        ok = True
     finally:
         d.terminate()
         try:
@@ -186,6 +189,11 @@ def main() -> int:
             d.kill()
         truth.close()
         veh.close()
+        log.close()
+        if ok:
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:  # the daemon's log is what tells why
+            print(f"landing_end: failed; the daemon's config and log are kept in {tmp}", file=sys.stderr)
     load = os.getloadavg()
     print(f"\nvehicle {args.vehicle}, {args.runs} runs, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     print(f"{'who':<10} {'touchdown->disarm median (s)':>30} {'all':>30} {'land cmd->disarm median (s)':>30}")
