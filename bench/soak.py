@@ -324,7 +324,8 @@ class Px4Vehicle:
         return self.restarts_forced and self.restart_at is not None
 
     def before_step(self, soak: "Soak", tr: dict[str, Any], t_run_s: float) -> None:
-        pass
+        """Nothing on PX4: the sim's battery kill has no PX4 equivalent from outside (PX4's own
+        battery simulator drains at its own pace; the restart is flown instead)."""
 
     def restart(self, soak: "Soak", d: Any) -> None:
         """PX4 stopped and started again on the same instance (same ports, same system id): a

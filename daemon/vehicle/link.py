@@ -323,12 +323,7 @@ class Vehicle:
 
     # ---- callbacks (MAVSDK's callback thread: keep them short, no asyncio calls but threadsafe ones) ----
     def _on_connected_cb(self, connected: bool, _ud: Any) -> None:
-        loop = self._loop
-        if loop is not None and not loop.is_closed():
-            try:
-                loop.call_soon_threadsafe(self._on_connected, bool(connected))
-            except RuntimeError:  # the loop closed meanwhile (shutdown)
-                pass
+        self._call_in_loop(self._on_connected, bool(connected))
 
     def _call_in_loop(self, fn: Callable[..., None], *args: Any) -> None:
         loop = self._loop
