@@ -466,7 +466,11 @@ def _loop_line(loop: dict[str, Any]) -> list[str]:
 
     if not loop:
         return []
-    return [f"  control loop          {num('rate_hz')} Hz, jitter p99 {num('jitter_p99_ms')} ms, compute p99 {num('compute_p99_ms')} ms, "
+    # a sample-triggered loop has no deadline grid to jitter against: its figure is how long a new
+    # sample waits for the tick that flies it
+    timing = (f"sample-to-tick p99 {num('state_age_p99_ms')} ms" if loop.get("sample_triggered") and loop.get("jitter_p99_ms") is None
+              else f"jitter p99 {num('jitter_p99_ms')} ms")
+    return [f"  control loop          {num('rate_hz')} Hz, {timing}, compute p99 {num('compute_p99_ms')} ms, "
             f"{loop.get('overruns', '?')} overruns, {loop.get('watchdog_trips', '?')} watchdog trips (the daemon's figures)"]
 
 
