@@ -255,10 +255,10 @@ class Px4Vehicle:
         self.gcs_outcomes: collections.Counter[str] = collections.Counter()
 
     # -- PX4 and its ground truth -------------------------------------------------------------
-    def _start_px4(self, instance: int | None = None) -> None:
+    def _start_px4(self, instance: int | None = None, held_lock: tuple[int, int] | None = None) -> None:
         from daemon.px4sitl.launcher import start_px4
 
-        px4 = start_px4(params=PX4_PARAMS, preferred_instance=instance)
+        px4 = start_px4(params=PX4_PARAMS, preferred_instance=instance, held_lock=held_lock)
         if instance is not None and px4.instance != instance:
             px4.close()
             raise HarnessError(f"PX4 restart got instance {px4.instance}, not {instance} (taken meanwhile)")
@@ -330,13 +330,16 @@ class Px4Vehicle:
     def restart(self, soak: "Soak", d: Any) -> None:
         """PX4 stopped and started again on the same instance (same ports, same system id): a
         reboot. The relay stays, so the daemon's link is the one it had."""
-        inst = self.px4.instance
+        # The instance stays ours while PX4 is down: the relay still holds its daemon-side port, and
+        # another run that took the instance meanwhile had its daemon hear this PX4 (CI 2026-12-18:
+        # two ODOMETRY clocks interleaved in a parallel px4 test).
+        inst, held = self.px4.hold_lock()
         self._stop_px4()
         # PX4 SITL is back in ~1 s, a real autopilot's reboot takes seconds: down long enough for
         # MAVSDK to declare the disconnect (3 s without a HEARTBEAT), so the daemon re-attaches.
         # (With a ~1.5 s gap it never saw a disconnect at all: 2026-12-17.)
         time.sleep(self.restart_gap_s)
-        self._start_px4(inst)
+        self._start_px4(inst, held_lock=(inst, held))
         d.px4 = self.px4
         self.restart_at = soak.t_run() + self.restart_every
         self.restarts_forced = False

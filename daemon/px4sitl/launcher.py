@@ -158,6 +158,12 @@ class Px4Sitl:
         self.truth = GroundTruth(self.ports.truth, on_error=self._tail_note)
 
     # -- diagnostics -------------------------------------------------------------------------
+    def hold_lock(self) -> tuple[int, int]:
+        """(instance, a duplicate of its lock fd): the flock stays held after close(), for a restart
+        on the same instance (pass it to start_px4(held_lock=...))."""
+        assert self._lock_fd is not None
+        return self.instance, os.dup(self._lock_fd)
+
     def log_text(self) -> str:
         try:
             return self.log_path.read_bytes().decode(errors="replace")
@@ -273,7 +279,7 @@ class Px4Sitl:
 def start_px4(params: Mapping[str, float | int] | None = None, *, run_sh: Path | None = None,
               workdir: Path | None = None, wait_armable: bool = True, gt_rate_hz: int = 100,
               preferred_instance: int | None = None, heartbeat_rate_hz: int = 20,
-              keep_in: Path | None = None) -> Px4Sitl:
+              keep_in: Path | None = None, held_lock: tuple[int, int] | None = None) -> Px4Sitl:
     """Start PX4 SITL on a free instance and wait until it is up (and armable, by default:
     commander's "Ready for takeoff!"). PX4's HEARTBEAT on the ground-truth link (its reported
     mode, ``Truth.mode``) is raised to ``heartbeat_rate_hz`` (PX4: 1 Hz), so a mode change is seen
@@ -282,7 +288,9 @@ def start_px4(params: Mapping[str, float | int] | None = None, *, run_sh: Path |
     exe = run_sh or find_run_sh()
     if exe is None:
         raise Px4Error(HOW_TO_GET)
-    instance, lock_fd = allocate_instance(preferred_instance)
+    # held_lock: (instance, lock fd) kept across a restart (Px4Sitl.hold_lock), so no other run can
+    # take the instance while its old ports (a relay, a daemon) are still bound
+    instance, lock_fd = held_lock if held_lock is not None else allocate_instance(preferred_instance)
     owns = workdir is None
     try:
         wd = Path(tempfile.mkdtemp(prefix=f"offboardd-px4-{instance}-")) if workdir is None else Path(workdir)

@@ -149,6 +149,7 @@ FAST_UP_TIMEOUT_S = 1.0  # an engage waits at most this for the control-rate sam
 # ODOMETRY's time (PX4's boot clock) going back by more than this means PX4 restarted; a smaller
 # step back is a reordered or duplicated old datagram, which put_estimate takes as it comes.
 REBOOT_TIME_BACK_S = 1.0
+REBOOT_REDO_MIN_S = 5.0  # at most one redo of the connect work per this
 
 
 def stream_plan(phase: str, rate_hz: float, standby_position_hz: float = STANDBY_POSITION_HZ,
@@ -192,6 +193,7 @@ class Vehicle:
         self.connected = False
         self.connect_count = 0
         self.reboots = 0  # vehicle restarts seen inside MAVSDK's 3 s heartbeat timeout (no disconnect)
+        self._rebooted_mono = -math.inf
         self.connected_event = asyncio.Event()
         self.streaming = False  # MAVSDK holds a setpoint of ours and re-sends it at 20 Hz
         self.stream_since_mono = math.inf
@@ -337,6 +339,10 @@ class Vehicle:
         """PX4's clock went back: it restarted. A SITL (or a quick reboot) is heartbeating again
         within MAVSDK's 3 s disconnect timeout, so no disconnect/connect is seen, yet the new
         PX4 has its default streams and may have other parameters: do what a connect does."""
+        now = time.monotonic()
+        if now - self._rebooted_mono < REBOOT_REDO_MIN_S:
+            return  # two clocks interleaving (a second PX4 on our port) must not flood param reads
+        self._rebooted_mono = now
         self.reboots += 1
         log.warning("vehicle_rebooted", vehicle_t_s_before=round(before_s, 3), vehicle_t_s_now=round(after_s, 3),
                     action="stream rates and parameter check again")

@@ -107,10 +107,11 @@ def test_ctrl_c_mid_flight_stops_the_sim_and_the_daemon(tmp_path, inherited):
 def test_failed_flight_exits_1_and_stops_everything(tmp_path):
     demo = _start_demo(tmp_path, "--alt", "0.5")  # below limits.min_takeoff_alt_m: the daemon refuses
     try:
-        _read_until(demo, "take-off to", 90.0)
+        # the chunk that holds "take-off to" may already hold the refusal: keep what was read
+        head = _read_until(demo, "take-off to", 90.0)
         kids = _children(demo.pid)
         out, _ = demo.communicate(timeout=60)
-        text = out.decode(errors="replace")
+        text = head + out.decode(errors="replace")
         print(text[-1500:])
         assert demo.returncode == 1
         assert "FAILED: the daemon refused 'takeoff'" in text and "alt_m" in text
