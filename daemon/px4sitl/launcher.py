@@ -126,7 +126,8 @@ def allocate_instance(preferred: int | None = None) -> tuple[int, int]:
             os.close(fd)
             continue
         p = Ports(n)
-        if all(_udp_free(port) for port in (p.onboard_px4, p.gcs_px4, p.truth, p.truth_px4)):
+        # p.onboard too: a daemon or relay of an earlier run still bound there would hear this PX4
+        if all(_udp_free(port) for port in (p.onboard, p.onboard_px4, p.gcs_px4, p.truth, p.truth_px4)):
             os.ftruncate(fd, 0)
             os.write(fd, f"{os.getpid()}\n".encode())
             return n, fd
