@@ -58,9 +58,11 @@ class GcsListener:
                 data, addr = self.sock.recvfrom(65536)
             except (socket.timeout, OSError):
                 continue
-            self.received += 1
             if self.peer is None:
                 self.peer = addr
+            elif addr != self.peer:
+                continue  # not our vehicle: e.g. another PX4 still streaming to this port's last owner
+            self.received += 1
             for m in rx.parse_buffer(data) or []:
                 if m.get_type() == "STATUSTEXT":
                     text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")

@@ -82,6 +82,7 @@ class Stats:
     frames_by_id: dict[int, int] = field(default_factory=dict)  # only counted while msg_ids filter
     frames_dropped: int = 0  # by drop_1_in
     frozen: int = 0  # frames replaced by freeze_ids
+    foreign: int = 0  # datagrams from another address than this side's peer: not forwarded
 
     def as_dict(self) -> dict[str, int]:
         return {k: v for k, v in self.__dict__.items() if isinstance(v, int)}
@@ -123,10 +124,11 @@ class Relay:
         self._inner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # the daemon's side
         self._inner.bind((host, 0))
         if daemon_port is None:
-            probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            probe.bind((host, 0))
-            daemon_port = probe.getsockname()[1]
-            probe.close()
+            # Below the kernel's ephemeral range, where no client socket gets a port: a sender
+            # still streaming to a closed client's port (PX4's GCS link to a test's ground
+            # station) cannot reach the daemon here.
+            from daemon.sim.testing import free_udp_port
+            daemon_port = free_udp_port()
         self.daemon_addr = (host, daemon_port)
         self.daemon_url = f"udpin://{host}:{daemon_port}"
         for s in (self._outer, self._inner):
@@ -247,8 +249,9 @@ class Relay:
                         break
                     except OSError:
                         break
-                    if direction == "down" and addr != self.px4_addr:
-                        continue  # only PX4 speaks on its side of the relay
+                    if addr != (self.px4_addr if direction == "down" else self.daemon_addr):
+                        self.stats[direction].foreign += 1
+                        continue  # only PX4 speaks on its side, only the daemon (from its udpin port) on ours
                     self._on_datagram(direction, data)
             now = time.monotonic()
             while self._heap and self._heap[0][0] <= now:

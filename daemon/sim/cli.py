@@ -58,11 +58,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--instance", type=int, default=0, metavar="N",
                    help="offset every default port by N, like PX4 multi-vehicle SITL")
     p.add_argument("--mavlink-port", type=_port, default=None, metavar="PORT",
-                   help="onboard link: send to 127.0.0.1:PORT (default 14540+N)")
+                   help="onboard link: send to 127.0.0.1:PORT and hear only it (default 14540+N, "
+                        "then like PX4 the first local peer that speaks)")
     p.add_argument("--mavlink-bind-port", type=_port, default=None, metavar="PORT",
                    help="onboard link: local port (default 14580+N; 0 = any free port)")
     p.add_argument("--gcs-port", type=_port, default=None, metavar="PORT",
-                   help="ground-station link: send to 127.0.0.1:PORT (default 14550)")
+                   help="ground-station link: send to 127.0.0.1:PORT and hear only it (default 14550, "
+                        "then like PX4 the first local peer that speaks)")
     p.add_argument("--gcs-bind-port", type=_port, default=None, metavar="PORT",
                    help="ground-station link: local port (default 18570+N; 0 = any free port)")
     p.add_argument("--no-gcs", action="store_true", help="no ground-station link")
@@ -139,7 +141,8 @@ def build(args: argparse.Namespace, log: Any) -> tuple[Any, dict[str, int]]:
     if not 1 <= sysid <= 250:
         raise ValueError(f"--param MAV_SYS_ID={sysid}: a MAVLink system id is 1..250")
     try:
-        onboard = ml.MavlinkLink("onboard", (host, bind), (host, target), ml.ONBOARD_RATES_HZ, rng, sysid=sysid)
+        onboard = ml.MavlinkLink("onboard", (host, bind), (host, target), ml.ONBOARD_RATES_HZ, rng, sysid=sysid,
+                                 fixed_peer=args.mavlink_port is not None)
     except OSError as exc:
         raise ValueError(f"onboard link: cannot bind 127.0.0.1:{bind}: {exc.strerror}") from None
     ap.add_link(onboard)
@@ -148,7 +151,8 @@ def build(args: argparse.Namespace, log: Any) -> tuple[Any, dict[str, int]]:
         gtarget = args.gcs_port if args.gcs_port is not None else 14550
         gbind = args.gcs_bind_port if args.gcs_bind_port is not None else 18570 + n
         try:
-            gcs = ml.MavlinkLink("gcs", (host, gbind), (host, gtarget), ml.GCS_RATES_HZ, rng, sysid=sysid)
+            gcs = ml.MavlinkLink("gcs", (host, gbind), (host, gtarget), ml.GCS_RATES_HZ, rng, sysid=sysid,
+                                 fixed_peer=args.gcs_port is not None)
         except OSError as exc:
             raise ValueError(f"gcs link: cannot bind 127.0.0.1:{gbind}: {exc.strerror}") from None
         ap.add_link(gcs)

@@ -112,7 +112,7 @@ class ControlHandler:
             "loop": loop,
             "links": {name: {"bound": list(lk.bound), "target": list(lk.target), "faults": lk.faults.as_dict(),
                              "sent": dict(lk.stats.sent), "received": dict(lk.stats.received),
-                             "dropped_out": lk.stats.dropped_out, "dropped_in": lk.stats.dropped_in,
+                             "dropped_out": lk.stats.dropped_out, "dropped_in": lk.stats.dropped_in, "foreign_in": lk.stats.foreign_in,
                              "intervals_us": {n: (-1 if s.interval_s is None else int(s.interval_s * 1e6))
                                               for n, s in lk.streams.items()}}
                       for name, lk in ap.links.items()},

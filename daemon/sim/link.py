@@ -2,8 +2,9 @@
 
 One ``MavlinkLink`` is one PX4 MAVLink instance: the onboard link (PX4 sends to 127.0.0.1:14540
 from 14580; companions listen with ``udpin://0.0.0.0:14540``) or the ground-station link (sends to
-14550 from 18570). Like PX4, each link streams from boot before any peer speaks, answers the last
-peer that spoke to it, and keeps its own message rates (SET_MESSAGE_INTERVAL changes only the
+14550 from 18570). Like PX4, each link streams from boot before any peer speaks, takes the first
+peer that speaks as its partner for good (or, with a port given, hears only that port), and keeps
+its own message rates (SET_MESSAGE_INTERVAL changes only the
 link it arrived on).
 
 Encoding and decoding is pymavlink's (generated from the same XML PX4 uses). Every message goes
@@ -232,12 +233,13 @@ class LinkStats:
     received: dict[str, int] = field(default_factory=dict)
     dropped_out: int = 0
     dropped_in: int = 0
+    foreign_in: int = 0  # datagrams from another address than the link's peer: ignored
 
 
 class MavlinkLink:
     def __init__(self, name: str, bind: tuple[str, int], target: tuple[str, int],
                  rates_hz: dict[str, float], rng: random.Random,
-                 clock: Callable[[], float] = time.monotonic, sysid: int = 1) -> None:
+                 clock: Callable[[], float] = time.monotonic, sysid: int = 1, fixed_peer: bool = False) -> None:
         self.name = name
         self.sysid = sysid  # PX4's MAV_SYS_ID (read once at boot)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -246,6 +248,15 @@ class MavlinkLink:
         self.sock.setblocking(False)
         self.bound = self.sock.getsockname()
         self.target = target
+        # Who the link talks to. PX4 (mavlink_receiver.cpp) takes the first local sender as its
+        # partner, once ("partner IP"), and sends to it from then on. With ``fixed_peer`` (a port
+        # given on the command line: the test harness's way) the target is the only peer: a
+        # datagram from anywhere else is dropped. Ephemeral ports are reused, and a process that
+        # still sends to a dead peer's port (PX4 streaming its GCS link to a closed ground-station
+        # socket) must not capture a new simulator bound there: in a CI run one did, and PX4
+        # forwarded the simulator's stream to a test's daemon as a second vehicle.
+        self.fixed_peer = fixed_peer
+        self.peer_learned = fixed_peer
         self.rng = rng
         self.clock = clock
         self.faults = LinkFaults()
@@ -337,8 +348,13 @@ class MavlinkLink:
         return out
 
     def _decode(self, data: bytes, addr: tuple[str, int]) -> list[Any]:
-        # PX4 answers whoever spoke last (so MAVSDK on any port gets the replies).
-        self.target = addr
+        if self.fixed_peer:
+            if addr != self.target:
+                self.stats.foreign_in += 1
+                return []
+        elif not self.peer_learned:
+            self.target = addr  # PX4's partner: the first peer that spoke, kept from then on
+            self.peer_learned = True  # (PX4 still takes in what others send: so does this)
         try:
             msgs = self.mav.parse_buffer(data) or []
         except mavlink.MAVError:

@@ -186,6 +186,8 @@ class Vehicle:
         self._par: Param | None = None
         self._md: MavlinkDirect | None = None
         self._sysid = 1  # the autopilot's system id (PX4 SITL instance N is N + 1)
+        self.foreign_messages = 0  # from another system or component than our autopilot: ignored
+        self._foreign_systems: set[int] = set()
         self._param_pool = _DaemonWorker("offboardd-param")
         self._cmd_lock = asyncio.Lock()
         self._send_lock = threading.Lock()  # set_attitude vs the watchdog's emergency stop
@@ -366,14 +368,30 @@ class Vehicle:
         if self.on_connection_change:
             self.on_connection_change(connected)
 
+    def _ours(self, msg: MavlinkMessage) -> bool:
+        """From our autopilot: its system id, component 1. A link can carry other systems (a
+        second vehicle, a ground station, PX4 forwarding what its other links hear), and a
+        MavlinkDirect subscription hands us every system's messages."""
+        if msg.system_id == self._sysid and msg.component_id == 1:
+            return True
+        self.foreign_messages += 1
+        if msg.system_id != self._sysid and msg.system_id not in self._foreign_systems:
+            self._foreign_systems.add(msg.system_id)
+            log.warning("foreign_system_heard", system_id=msg.system_id, component_id=msg.component_id,
+                        message=msg.message_name, our_system_id=self._sysid,
+                        action="its messages are ignored (another vehicle or a ground station on this link)")
+        return False
+
     def _on_heartbeat(self, msg: MavlinkMessage, _ud: Any) -> None:
-        if msg.component_id != 1:
+        if not self._ours(msg):
             return
         f = json.loads(msg.fields_json)
         base = int(f.get("base_mode", 0))
         self.heartbeat.put((bool(base & 128), flight_mode_name(int(f.get("custom_mode", 0)), base)))
 
     def _on_odometry(self, msg: MavlinkMessage, _ud: Any) -> None:
+        if not self._ours(msg):
+            return
         od = tm.decode_odometry(json.loads(msg.fields_json))
         if od.quality > 0:
             self._quality_used = True
@@ -398,6 +416,8 @@ class Vehicle:
             self._note_repeat("ODOMETRY", od, stored)
 
     def _on_lpn(self, msg: MavlinkMessage, _ud: Any) -> None:
+        if not self._ours(msg):
+            return
         od = tm.decode_local_position_ned(json.loads(msg.fields_json))
         self._note_repeat("LOCAL_POSITION_NED", od, tm.put_estimate(self.lpn, od))
 
@@ -416,12 +436,14 @@ class Vehicle:
                         why="messages keep coming but the vehicle time does not advance (frozen estimate?)")
 
     def _on_rc(self, msg: MavlinkMessage, _ud: Any) -> None:
+        if not self._ours(msg):
+            return
         self.rc.put(json.loads(msg.fields_json))
 
     def _on_ping(self, msg: MavlinkMessage, _ud: Any) -> None:
         """PX4's answer to one of our PINGs: its autopilot (its system id, component 1) sends the
         request back unchanged but addressed to us (target = our system/component)."""
-        if msg.system_id != self._sysid or msg.component_id != 1:
+        if not self._ours(msg):
             return  # another system or component answering a broadcast ping: not the autopilot's round trip
         f = json.loads(msg.fields_json)
         if int(f.get("target_system", 0) or 0) == 0:
@@ -511,7 +533,7 @@ class Vehicle:
             log.warning("server_utility_unavailable", error=repr(e))
 
     def _on_statustext(self, msg: MavlinkMessage, _ud: Any) -> None:
-        if msg.component_id != 1:
+        if not self._ours(msg):
             return  # the autopilot's own texts only (not a camera's, not ours forwarded back)
         f = json.loads(msg.fields_json)
         sev = int(f.get("severity", 6) or 0)

@@ -843,6 +843,21 @@ def _in_temp_dir(go: Callable[[str], Result]) -> Result:
         return go(tmp)
 
 
+def settled_hold(sim: Any, moved_m: float = 0.02, over_s: float = 1.0, sim_timeout_s: float = 20.0) -> dict[str, Any]:
+    """The truth once the vehicle's estimate has moved less than ``moved_m`` over the last
+    ``over_s`` of sim time (Hold has finished braking and creeping to its stop point)."""
+    hist: list[tuple[float, list[float]]] = []
+
+    def still(t: dict[str, Any]) -> bool:
+        hist.append((t["t_s"], list(t["estimate"]["pos_ned"])))
+        while len(hist) > 1 and hist[1][0] <= t["t_s"] - over_s:
+            hist.pop(0)
+        t_old, p_old = hist[0]
+        return t["t_s"] - t_old >= over_s and math.dist(p_old, hist[-1][1]) < moved_m
+
+    return sim.control.wait_for(still, sim_timeout_s, poll_s=0.1)
+
+
 async def row_sigkill() -> Result:
     def go(tmp: str) -> Result:
         with start_sim() as sim:
@@ -854,10 +869,11 @@ async def row_sigkill() -> Result:
                 d.proc.wait(5.0)
                 bound = sim.control.get_param("COM_OF_LOSS_T") + 0.5
                 dt = asyncio.run(reach_mode(sim, (HOLD,), t0, bound, track))
-                # Hold brakes to its stop point and creeps another 0.1-0.15 m in the next ~3 s
-                # (the sim's hold loop, like PX4's): judge the restart from a settled Hold.
+                # Hold brakes to its stop point and creeps another 0.1-0.3 m after it (the sim's
+                # hold loop, like PX4's): judge the restart from a settled Hold, or the creep
+                # counts as a disturbance (CI: 0.30 m from a start at 0.2 m/s).
                 sim.control.sleep_sim(3.0)
-                tr = sim.control.wait_for(lambda t: math.hypot(*t["vel_ned"]) < 0.2, 10.0)
+                tr = settled_hold(sim)
             # a restarted daemon (same socket, same port) re-attaches without disturbing: no
             # setpoint and no mode command reaches the vehicle, which stays in Hold
             track2 = Track(p0=list(tr["pos_ned"]), est_p0=list(tr["estimate"]["pos_ned"]))

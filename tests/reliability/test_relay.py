@@ -72,6 +72,28 @@ def test_forwards_both_ways_unchanged(link) -> None:
     assert data == b"\xfd setpoint" and paddr == relay_addr  # PX4 sees its usual peer port
 
 
+def test_only_each_sides_peer_is_forwarded(link) -> None:
+    """A stranger on either side (a stale sender still streaming to a reused port) is not
+    passed on: not to the daemon as telemetry, not to PX4 as a command."""
+    px4, relay, daemon, relay_addr = link
+    px4.sendto(b"\xfd telemetry", relay_addr)
+    _, inner = daemon.recvfrom(65536)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.bind(("127.0.0.1", 0))
+    try:
+        stranger.sendto(b"\xfd not yours", relay_addr)
+        stranger.sendto(b"\xfd not a command", inner)
+        assert _recv_all(daemon) == [] and _recv_all(px4) == []
+        assert relay.stats["down"].foreign == 1 and relay.stats["up"].foreign == 1
+        daemon.sendto(b"\xfd setpoint", inner)
+        assert _recv_all(px4) == [b"\xfd setpoint"]
+    finally:
+        stranger.close()
+    # the daemon's port is below the kernel's ephemeral range: no client socket is given it
+    lo = int(open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[0])
+    assert relay.daemon_addr[1] < lo
+
+
 def test_blackhole_and_drop_only_given_msg_ids(link) -> None:
     px4, relay, daemon, relay_addr = link
     mav = mavlink.MAVLink(None, srcSystem=1)

@@ -16,12 +16,12 @@ from daemon.vehicle.link import LinkConfig, Vehicle
 def _odometry(t_s: float, n: float = 1.0) -> types.SimpleNamespace:
     f = {"time_usec": int(t_s * 1e6), "frame_id": 1, "child_frame_id": 1, "x": n, "y": 2.0, "z": -3.0,
          "q": [1.0, 0.0, 0.0, 0.0], "vx": 0.0, "vy": 0.0, "vz": 0.0, "reset_counter": 0, "quality": 0}
-    return types.SimpleNamespace(fields_json=json.dumps(f))
+    return types.SimpleNamespace(fields_json=json.dumps(f), system_id=1, component_id=1, message_name="ODOMETRY")
 
 
 def _lpn(t_s: float) -> types.SimpleNamespace:
     f = {"time_boot_ms": int(t_s * 1e3), "x": 1.0, "y": 2.0, "z": -3.0, "vx": 0.0, "vy": 0.0, "vz": 0.0}
-    return types.SimpleNamespace(fields_json=json.dumps(f))
+    return types.SimpleNamespace(fields_json=json.dumps(f), system_id=1, component_id=1, message_name="LOCAL_POSITION_NED")
 
 
 def _obs(pos_age_s: float) -> S.Observation:

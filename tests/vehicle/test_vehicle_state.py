@@ -29,10 +29,12 @@ def test_lpn_standing_in_keeps_odometrys_reset_counter() -> None:
 
 
 class _Msg:
-    def __init__(self, t_s: float) -> None:
+    def __init__(self, t_s: float, system_id: int = 1, component_id: int = 1, counter: int = 3) -> None:
         import json
+        self.message_name = "ODOMETRY"
+        self.system_id, self.component_id = system_id, component_id
         self.fields_json = json.dumps({"time_usec": int(t_s * 1e6), "x": 0.0, "y": 0.0, "z": -1.0, "vx": 0.0, "vy": 0.0, "vz": 0.0,
-                                       "q": [1.0, 0.0, 0.0, 0.0], "reset_counter": 3, "quality": 100, "child_frame_id": 1})
+                                       "q": [1.0, 0.0, 0.0, 0.0], "reset_counter": counter, "quality": 100, "child_frame_id": 1})
 
 
 def test_a_vehicle_clock_going_back_is_a_reboot_and_redoes_the_connect_work() -> None:
@@ -62,3 +64,39 @@ def test_a_vehicle_clock_going_back_is_a_reboot_and_redoes_the_connect_work() ->
     reboots, done = asyncio.run(go())
     assert reboots == 1
     assert sorted(done) == ["connection_change True", "rates"]
+
+
+class _Heartbeat:
+    def __init__(self, armed: bool, system_id: int = 1, component_id: int = 1) -> None:
+        import json
+        self.message_name = "HEARTBEAT"
+        self.system_id, self.component_id = system_id, component_id
+        self.fields_json = json.dumps({"type": 2, "autopilot": 12, "base_mode": 128 | 1 if armed else 1,
+                                       "custom_mode": 0x4030000, "system_status": 4})
+
+
+def test_only_our_autopilot_is_heard_not_another_system_on_the_link() -> None:
+    """A second vehicle (or PX4 forwarding what its ground-station link hears) on our link: its
+    ODOMETRY and HEARTBEAT are not ours. In a CI run a simulator's stream, forwarded by PX4,
+    interleaved its clock and its 'disarmed' with our PX4's, and the daemon released a flying
+    vehicle; here, a system 2 beside our system 1 changes nothing."""
+    import asyncio
+
+    async def go() -> Vehicle:
+        v = Vehicle(LinkConfig())
+        v._loop = asyncio.get_running_loop()
+        v._sysid = 1
+        v._on_heartbeat(_Heartbeat(True), None)
+        for t in (30.0, 30.02, 30.04):
+            v._on_odometry(_Msg(t, counter=16), None)
+        v._on_heartbeat(_Heartbeat(False, system_id=2), None)
+        v._on_odometry(_Msg(0.5, system_id=2, counter=0), None)
+        v._on_odometry(_Msg(30.06, component_id=197, counter=0), None)  # another component of ours
+        await asyncio.sleep(0.05)
+        return v
+
+    v = asyncio.run(go())
+    od, _ = v.odom.get()
+    assert od is not None and abs(od.t_s - 30.04) < 1e-9 and od.reset_counter == 16
+    assert v.heartbeat.get()[0][0] is True  # still armed: system 2's heartbeat was not ours
+    assert v.reboots == 0 and v.foreign_messages == 3
