@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from daemon.sim.testing import SimClient, SimError, start_sim
+from daemon.sim.testing import SimClient, SimError, free_udp_port, start_sim
 
 PY = [sys.executable, "-m", "daemon", "sim"]
 FREE = ["--mavlink-bind-port", "0", "--gcs-bind-port", "0", "--control-port", "0"]
@@ -114,7 +114,10 @@ def test_start_sim_kills_the_process_group_on_exit() -> None:
 @pytest.mark.timeout(60)
 def test_watch_pid_ends_an_orphaned_vehicle() -> None:
     parent = subprocess.Popen(["sleep", "1.5"])
-    p, _ = _start_and_read_ready(FREE + ["--instant", "--watch-pid", str(parent.pid)])
+    # its own target port and no GCS link: the default target, 14540, is PX4 SITL instance 0's
+    # daemon port, and a CI run's PX4 test daemon there heard this sim as a second vehicle
+    p, _ = _start_and_read_ready(FREE + ["--mavlink-port", str(free_udp_port()), "--no-gcs", "--instant",
+                                         "--watch-pid", str(parent.pid)])
     try:
         parent.wait(timeout=10)
         assert p.wait(timeout=20) == 0  # it noticed and shut down cleanly
