@@ -627,6 +627,7 @@ class App:
             att_valid=snap.q_ned_frd is not None,
             link_age_s=snap.link_age_s,
             link_rtt_s=snap.link_rtt_s,
+            vehicle_conflict=snap.vehicle_conflict,
             reset_jump_m=self._reset_jump_m,
             estimate_jump_m=self._estimate_jump_m,
             tilt_deg=tm.tilt_deg_of(snap.q_ned_frd) if snap.q_ned_frd is not None else 0.0,

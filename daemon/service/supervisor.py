@@ -117,6 +117,7 @@ class Observation:
     home_ok: bool = True
     arm_problems: tuple[str, ...] = ()
     health_reported: bool = True  # PX4 has sent its health (SYS_STATUS) since we connected
+    vehicle_conflict: bool = False  # two autopilots with our system id on the link (clocks interleave)
 
 
 @dataclass(frozen=True)
@@ -311,6 +312,8 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
     """Why an engage may not start now (None = it may)."""
     if not obs.connected:
         return "no vehicle connected"
+    if obs.vehicle_conflict:  # before anything read from the vehicle: which one said it?
+        return TWO_AUTOPILOTS
     if not obs.armed and not arm:
         return "vehicle is disarmed: arm it first (or use takeoff, which arms)"
     if not obs.armed and obs.flight_mode in NO_ARM_MODES:
@@ -345,6 +348,8 @@ def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) 
     return None
 
 
+TWO_AUTOPILOTS = ("two autopilots with this system id are on the link (their clocks interleave): "
+                  "give each vehicle its own MAV_SYS_ID and port")
 PX4_NOT_READY = "PX4 is not ready to arm"  # refusals starting with this come from the vehicle's side
 PX4_HEALTH_UNKNOWN = "PX4's health has not been reported yet"  # not PX4's refusal: it has not spoken
 
@@ -380,6 +385,9 @@ def check_failsafes(sv: Supervisor, obs: Observation, now_s: float) -> tuple[Fai
 
     if _enabled(lim.link_lost_s) and obs.link_age_s > lim.link_lost_s:  # type: ignore[operator]
         return fs("link_lost", obs.link_age_s, lim.link_lost_s), tracking_since  # type: ignore[arg-type]
+    if obs.vehicle_conflict:
+        # whose estimate, whose heartbeat? Neither can be flown on; Hold reaches both
+        return fs("two_autopilots", 2.0, 1.0), tracking_since
     if not obs.pos_valid:
         return fs("estimate_invalid", 0.0, 1.0, "land"), tracking_since
     if _enabled(lim.link_latency_max_s) and math.isfinite(obs.link_rtt_s) and obs.link_rtt_s > lim.link_latency_max_s:  # type: ignore[operator]

@@ -150,6 +150,13 @@ FAST_UP_TIMEOUT_S = 1.0  # an engage waits at most this for the control-rate sam
 # step back is a reordered or duplicated old datagram, which put_estimate takes as it comes.
 REBOOT_TIME_BACK_S = 1.0
 REBOOT_REDO_MIN_S = 5.0  # at most one redo of the connect work per this
+# Two autopilots with our system id on one link (two SITL instances on one port, two vehicles
+# left at MAV_SYS_ID 1): their ODOMETRY clocks interleave. A reboot's clock goes back and then
+# runs on; here, within CLOCK_CONFLICT_WINDOW_S of going back, the old clock comes back where
+# it would be had it never stopped (within CLOCK_CONFLICT_MATCH_S).
+CLOCK_CONFLICT_WINDOW_S = 10.0
+CLOCK_CONFLICT_MATCH_S = 1.0
+CLOCK_CONFLICT_HOLD_S = 5.0  # the conflict stands this long after it was last seen
 
 
 def stream_plan(phase: str, rate_hz: float, standby_position_hz: float = STANDBY_POSITION_HZ,
@@ -196,6 +203,10 @@ class Vehicle:
         self.connect_count = 0
         self.reboots = 0  # vehicle restarts seen inside MAVSDK's 3 s heartbeat timeout (no disconnect)
         self._rebooted_mono = -math.inf
+        self._clock_back: tuple[float, float] | None = None  # (host time, vehicle clock before) of the last step back
+        self.clock_conflicts = 0  # ODOMETRY samples from a second clock (another autopilot with our id)
+        self.clock_conflict_mono = -math.inf
+        self._conflict_logged_mono = -math.inf
         self.connected_event = asyncio.Event()
         self.streaming = False  # MAVSDK holds a setpoint of ours and re-sends it at 20 Hz
         self.stream_since_mono = math.inf
@@ -353,6 +364,19 @@ class Vehicle:
             if self.on_connection_change:
                 self.on_connection_change(True)
 
+    def _on_clock_conflict(self, one_s: float, other_s: float) -> None:
+        now = time.monotonic()
+        if now - self._conflict_logged_mono < REBOOT_REDO_MIN_S:
+            return
+        self._conflict_logged_mono = now
+        log.error("two_autopilots_on_link", system_id=self._sysid, vehicle_clocks_s=[round(one_s, 3), round(other_s, 3)],
+                  samples=self.clock_conflicts, why="two ODOMETRY clocks interleave: a second autopilot with our system id "
+                  "is on this link (give each vehicle its own MAV_SYS_ID and port)", action="failsafe Hold; engage refused")
+
+    def clock_conflict(self, now_mono: float) -> bool:
+        """A second autopilot with our system id has been heard lately (its clock interleaves)."""
+        return now_mono - self.clock_conflict_mono < CLOCK_CONFLICT_HOLD_S
+
     def _on_connected(self, connected: bool) -> None:
         if connected == self.connected:
             return
@@ -397,8 +421,16 @@ class Vehicle:
             self._quality_used = True
         t = time.monotonic()
         prev, _ = self.odom.get()
-        if prev is not None and od.t_s < prev.t_s - REBOOT_TIME_BACK_S:
-            self._call_in_loop(self._on_rebooted, prev.t_s, od.t_s)
+        if prev is not None:
+            if od.t_s < prev.t_s - REBOOT_TIME_BACK_S:
+                self._clock_back = (t, prev.t_s)
+                self._call_in_loop(self._on_rebooted, prev.t_s, od.t_s)
+            elif od.t_s > prev.t_s + REBOOT_TIME_BACK_S and self._clock_back is not None:
+                t_back, before = self._clock_back
+                if t - t_back < CLOCK_CONFLICT_WINDOW_S and abs(od.t_s - (before + (t - t_back))) < CLOCK_CONFLICT_MATCH_S:
+                    self.clock_conflicts += 1
+                    self.clock_conflict_mono = t
+                    self._call_in_loop(self._on_clock_conflict, prev.t_s, od.t_s)
         stored = tm.put_estimate(self.odom, od, t)
         if stored:
             self.odom_arrivals.append(t)
@@ -733,6 +765,7 @@ class Vehicle:
             rc_fields=rc if rc_ok else None,
             link_age_s=now - t_hb,
             link_rtt_s=self.link_rtt(now),
+            vehicle_conflict=now - self.clock_conflict_mono < CLOCK_CONFLICT_HOLD_S,
         )
 
     # ---- setpoints ----

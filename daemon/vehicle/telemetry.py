@@ -283,4 +283,5 @@ class Snapshot:
     link_rtt_s: float = math.nan  # least of the last PING round trips (NaN: not measured lately)
     armable: bool = True  # MAVSDK health.is_armable (PX4's pre-arm checks pass)
     home_ok: bool = True  # MAVSDK health.is_home_position_ok
+    vehicle_conflict: bool = False  # a second autopilot with our system id heard lately (Vehicle.clock_conflict)
     extra: dict[str, Any] = field(default_factory=dict)

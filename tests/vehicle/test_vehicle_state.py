@@ -100,3 +100,27 @@ def test_only_our_autopilot_is_heard_not_another_system_on_the_link() -> None:
     assert od is not None and abs(od.t_s - 30.04) < 1e-9 and od.reset_counter == 16
     assert v.heartbeat.get()[0][0] is True  # still armed: system 2's heartbeat was not ours
     assert v.reboots == 0 and v.foreign_messages == 3
+
+
+def test_two_autopilots_with_our_system_id_are_told_from_a_reboot() -> None:
+    """Two clocks that interleave (a second PX4 with our system id on the link) are a conflict;
+    a reboot (the clock goes back and runs on, even across a gap) is not."""
+    import asyncio
+
+    async def go(samples: list[float]) -> Vehicle:
+        v = Vehicle(LinkConfig())
+        v._loop = asyncio.get_running_loop()
+
+        async def rates() -> None:
+            pass
+        v._request_rates = rates  # type: ignore[method-assign]
+        for t in samples:
+            v._on_odometry(_Msg(t), None)
+        await asyncio.sleep(0.05)
+        return v
+
+    a = [30.0, 30.02, 30.04]
+    v = asyncio.run(go(a + [0.5, 30.06, 0.52, 30.08]))
+    assert v.clock_conflicts == 2 and v.snapshot().vehicle_conflict
+    v = asyncio.run(go(a + [0.5, 0.52, 0.54, 4.0, 4.02]))  # a reboot, then a 3.5 s gap in its stream
+    assert v.clock_conflicts == 0 and not v.snapshot().vehicle_conflict and v.reboots == 1
