@@ -92,6 +92,20 @@ def px4(request: pytest.FixtureRequest, _px4_pool: Px4Pool) -> Iterator[Px4Sitl]
     request.node._px4 = None
 
 
+@pytest.fixture(autouse=True)
+def _no_second_autopilot(tmp_path: Path) -> Iterator[None]:
+    """No daemon of a px4 test may have heard a second autopilot with its vehicle's system id:
+    that is another process's PX4 or simulator on this instance's ports (CI once lost two tests
+    to a simulator streaming to 14540), not the behaviour under test; say so plainly."""
+    yield
+    for log in sorted(tmp_path.rglob("*.log")):
+        with contextlib.suppress(OSError):
+            if b"two_autopilots_on_link" in log.read_bytes():
+                pytest.fail(f"{log}: the daemon heard a second autopilot with its vehicle's system id on "
+                            f"this PX4 instance's port: cross-talk from another process (a PX4 or a sim "
+                            f"sending to 14540+N), see two_autopilots_on_link in that log", pytrace=False)
+
+
 @pytest.fixture
 def daemon(px4: Px4Sitl, tmp_path: Path) -> Iterator[Callable[..., DaemonRun]]:
     """``daemon(config="", url=None, name="daemon")`` -> a started ``offboardd run`` (not yet
