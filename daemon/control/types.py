@@ -148,3 +148,19 @@ def make_output(*values: object) -> ControlOutput:
     out = object.__new__(ControlOutput)
     out.__dict__.update(zip(_OUTPUT_FIELDS, values))
     return out
+
+
+_STATE_FIELDS = tuple(f.name for f in fields(VehicleState))
+_NAN3_RO = np.full(3, np.nan)
+_NAN3_RO.flags.writeable = False  # shared by every state made without an acceleration
+
+
+def make_vehicle_state(t_s: float, pos_ned: np.ndarray, vel_ned: np.ndarray, q_ned_frd: np.ndarray, yaw_rad: float, armed: bool,
+                       xy_reset_counter: int = 0, z_reset_counter: int = 0, acc_ned: np.ndarray | None = None) -> VehicleState:
+    """``VehicleState(...)`` without the frozen dataclass ``__init__`` (once per tick, like
+    ``make_output``); no acceleration given: a shared read-only NaN vector. An ordinary,
+    equal-comparing VehicleState."""
+    st = object.__new__(VehicleState)
+    st.__dict__.update(zip(_STATE_FIELDS, (t_s, pos_ned, vel_ned, q_ned_frd, yaw_rad, armed, xy_reset_counter, z_reset_counter,
+                                           _NAN3_RO if acc_ned is None else acc_ned)))
+    return st

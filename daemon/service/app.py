@@ -40,6 +40,7 @@ from daemon.control.types import (
     Takeoff,
     VehicleState,
     Waypoints,
+    make_vehicle_state,
 )
 from daemon.service import notice as N
 from daemon.service import outcome as O
@@ -71,8 +72,8 @@ def unexplained_jump_m(prev: tm.Odometry, od: tm.Odometry) -> float:
     dt = od.t_s - prev.t_s
     if not (math.isfinite(dt) and 0.0 < dt <= JUMP_CHECK_MAX_DT_S):
         return 0.0
-    p0, p1 = np.asarray(prev.pos_ned, dtype=float).tolist(), np.asarray(od.pos_ned, dtype=float).tolist()
-    v0, v1 = np.asarray(prev.vel_ned, dtype=float).tolist(), np.asarray(od.vel_ned, dtype=float).tolist()
+    p0, p1 = tm.floats(prev.pos_ned), tm.floats(od.pos_ned)
+    v0, v1 = tm.floats(prev.vel_ned), tm.floats(od.vel_ned)
     miss = [b - a - 0.5 * (va + vb) * dt for a, b, va, vb in zip(p0, p1, v0, v1)]
     return math.sqrt(sum(m * m for m in miss)) if all(math.isfinite(m) for m in miss) else 0.0
 
@@ -188,6 +189,7 @@ class App:
         self._prev_odom: tm.Odometry | None = None
         self._reset_jump_m = 0.0
         self._pos_valid_of: tm.Snapshot | None = None
+        self._input_cache: tuple[Source | None, Mode, ControlInput] | None = None  # _control_input's last (source, mode, input)
         self._pos_valid_v = False
         self._estimate_jump_m = 0.0
         self._tasks: set[asyncio.Task] = set()
@@ -523,8 +525,7 @@ class App:
                             counter=od.reset_counter, bound_m=bound)
         self._prev_odom = od
         q = np.asarray(snap.q_ned_frd, dtype=float)
-        return VehicleState(t_s=od.t_s, pos_ned=pos, vel_ned=np.array(od.vel_ned, dtype=float), q_ned_frd=q,
-                            yaw_rad=tm.yaw_of(q), armed=snap.armed, xy_reset_counter=od.reset_counter, z_reset_counter=od.reset_counter)
+        return make_vehicle_state(od.t_s, pos, np.array(od.vel_ned, dtype=float), q, tm.yaw_of(q), snap.armed, od.reset_counter, od.reset_counter)
 
     def _snap_pos_valid(self, snap: tm.Snapshot) -> bool:
         """_pos_valid once per snapshot (the state and the observation both ask)."""
@@ -539,8 +540,8 @@ class App:
             return False
         # finite and physically plausible for a multicopter (not a corrupted or runaway estimate);
         # plain floats: twice per tick, and numpy's per-call cost dominates on 3-vectors
-        px, py, pz = np.asarray(od.pos_ned, dtype=float).tolist()
-        vx, vy, vz = np.asarray(od.vel_ned, dtype=float).tolist()
+        px, py, pz = tm.floats(od.pos_ned)
+        vx, vy, vz = tm.floats(od.vel_ned)
         # abs(nan) < bound is False, so these also reject NaN; an infinity fails the bound too
         return abs(px) < 1e5 and abs(py) < 1e5 and abs(pz) < 1e5 and abs(vx) < 100.0 and abs(vy) < 100.0 and abs(vz) < 100.0
 
@@ -549,6 +550,11 @@ class App:
         if mode in S.STICK_MODES:
             return ControlInput(mode, sticks=self._sticks())
         src = self.source
+        cached = self._input_cache
+        if cached is not None and cached[0] is src and cached[1] is mode:
+            # the same source in the same mode (a Source is replaced, never mutated): the same
+            # input as last tick, without re-checking it and re-building it on every tick
+            return cached[2]
         if src is None or (mode == Mode.AUTO and src.auto is None) or (mode == Mode.OFFBOARD and src.offboard is None) or not np.all(np.isfinite(self._src_pos(src, mode))):
             src = self._hold_source(state)  # fixed once, not re-made every tick
             self.source = src
@@ -561,8 +567,13 @@ class App:
                     task = replace(task, target_pos_ned=pos + vel * ahead + 0.5 * acc * ahead * ahead, target_vel_ned=vel + acc * ahead)
                 else:
                     task = replace(task, target_pos_ned=pos + vel * ahead)
-            return ControlInput(Mode.AUTO, auto=task)
-        return ControlInput(Mode.OFFBOARD, offboard=src.offboard)
+            inp = ControlInput(Mode.AUTO, auto=task)
+            if task is src.auto:  # not a followed target extrapolated to now
+                self._input_cache = (src, mode, inp)
+            return inp
+        inp = ControlInput(Mode.OFFBOARD, offboard=src.offboard)
+        self._input_cache = (src, mode, inp)
+        return inp
 
     @staticmethod
     def _src_pos(src: Source, mode: Mode) -> np.ndarray:
@@ -599,7 +610,7 @@ class App:
         return Source("hold", offboard=OffboardSetpoint(pos_ned=pos, yaw_rad=yaw), auto=wp)
 
     def _observation(self, snap: tm.Snapshot, state: VehicleState | None, out: ControlOutput | None, finite: bool, now: float) -> S.Observation:
-        pos = tuple(float(x) for x in snap.odom.pos_ned) if snap.odom is not None else (math.nan,) * 3
+        pos = tuple(tm.floats(snap.odom.pos_ned)) if snap.odom is not None else (math.nan,) * 3
         tracking = math.nan
         # Tracking error against a setpoint that stands still (or a followed target): during a
         # takeoff ramp or on the way to a waypoint, the law's setpoint is the goal, not a track.
@@ -615,7 +626,7 @@ class App:
         if self.source is not None and math.isfinite(self.source.expires_mono) and self.sv.mode in (Mode.OFFBOARD, Mode.AUTO):
             overdue = now - self.source.expires_mono
         rc_mode = tm.mode_from_rc(snap.rc_fields, self.rc_map) if snap.rc_fields is not None else None
-        return S.Observation(
+        return S.make_observation(
             connected=snap.connected,
             armed=snap.armed,
             flight_mode=snap.flight_mode,

@@ -257,6 +257,8 @@ class Watchdog:
 
     def take(self) -> float | None:
         """The stall to report (once), from the loop."""
+        if self.tripped_s is None:  # the common case, without the lock (one attribute read)
+            return None
         with self._lock:
             t, self.tripped_s = self.tripped_s, None
         return t

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from daemon.control.types import Mode
@@ -299,12 +299,42 @@ class Step:
     error: str | None = None  # a refused request: the reason, for the client
 
 
+_SV_FIELDS = frozenset(Supervisor.__dataclass_fields__)
+_OBS_DEFAULTS = {f.name: f.default for f in fields(Observation)}
+
+
+def _sv_replace(sv: Supervisor, **changes: Any) -> Supervisor:
+    """``dataclasses.replace`` of the supervisor state without its per-field work (it is called
+    on every tick: ~8 us against ~1 us; the result is an ordinary, equal-comparing Supervisor).
+    An unknown field is an error, as with ``replace``."""
+    if not changes.keys() <= _SV_FIELDS:
+        raise TypeError(f"Supervisor has no field(s) {sorted(changes.keys() - _SV_FIELDS)}")
+    new = object.__new__(Supervisor)
+    d = new.__dict__
+    d.update(sv.__dict__)
+    d.update(changes)
+    return new
+
+
+def make_observation(**values: Any) -> Observation:
+    """``Observation(**values)`` without the frozen dataclass ``__init__`` (28
+    ``object.__setattr__`` calls, once per tick); missing fields take their defaults, an
+    unknown field is an error. The result is an ordinary, equal-comparing Observation."""
+    if not values.keys() <= _OBS_DEFAULTS.keys():
+        raise TypeError(f"Observation has no field(s) {sorted(values.keys() - _OBS_DEFAULTS.keys())}")
+    obs = object.__new__(Observation)
+    d = obs.__dict__
+    d.update(_OBS_DEFAULTS)
+    d.update(values)
+    return obs
+
+
 def _goto(sv: Supervisor, state: State, now_s: float, actions: list[Action], **changes: Any) -> Supervisor:
-    new = replace(sv, **changes)
+    new = _sv_replace(sv, **changes)
     if state == sv.state:
         return new
     actions.append(Log("state_change", "info", {"from": sv.state.value, "to": state.value, "mode": new.mode.name if new.mode else None}))
-    return replace(new, state=state, since_s=now_s)
+    return _sv_replace(new, state=state, since_s=now_s)
 
 
 def engage_refusal(sv: Supervisor, obs: Observation, arm: bool, limits: Limits) -> str | None:
@@ -359,7 +389,7 @@ def _engage_failed(sv: Supervisor, reason: str, gcs: str, now_s: float, actions:
     a short form, STATUSTEXT holds 50 characters; PX4 shows the pilot its own reasons)."""
     actions.append(Log("engage_failed", "warning", {"error": reason, **fields}))
     actions.append(Notify("warning", f"engage failed: {gcs}"))
-    return replace(sv, last_engage_failure=Failure(reason, now_s))
+    return _sv_replace(sv, last_engage_failure=Failure(reason, now_s))
 
 
 def _outside(value: float, rng: tuple[float, float] | None) -> float:
@@ -466,7 +496,7 @@ def step(sv: Supervisor, event: Event, now_s: float) -> Step:
             _abandon_engage(sv.flight_mode, "engage_failed", actions)
             sv = _goto(sv, State.STANDBY, now_s, actions, offboard_requested=False, arm_requested=False, mode=None)
         else:
-            sv = replace(sv, offboard_acked_s=now_s)
+            sv = _sv_replace(sv, offboard_acked_s=now_s)
         return Step(sv, tuple(actions))
     if isinstance(event, ArmResult):
         if sv.state == State.ENGAGING and not event.ok:
@@ -480,9 +510,9 @@ def step(sv: Supervisor, event: Event, now_s: float) -> Step:
             actions.append(Log("fallback_refused", "error", {"kind": event.kind, "error": event.error, "next": "land"}))
             actions.append(CommandFallback("land", "hold_refused"))
             actions.append(Notify("critical", "Hold refused -> Land"))
-            sv = replace(sv, fallback_kind="land", fallback_since_s=now_s)
+            sv = _sv_replace(sv, fallback_kind="land", fallback_since_s=now_s)
             if sv.last_failsafe:
-                sv = replace(sv, last_failsafe=replace(sv.last_failsafe, action="land"))
+                sv = _sv_replace(sv, last_failsafe=replace(sv.last_failsafe, action="land"))
         elif not event.ok:
             actions.append(Log("fallback_refused", "error", {"kind": event.kind, "error": event.error}))
         return Step(sv, tuple(actions))
@@ -505,7 +535,7 @@ def _engage(sv: Supervisor, ev: EngageRequest, now_s: float, actions: list[Actio
         if sv.mode != ev.mode:
             actions.append(SetMode(sv.mode, ev.mode))
             actions.append(Log("mode_change", "info", {"from": sv.mode.name if sv.mode else None, "to": ev.mode.name, "by": "command"}))
-            sv = replace(sv, mode=ev.mode)
+            sv = _sv_replace(sv, mode=ev.mode)
         return Step(sv, tuple(actions))
     if sv.state == State.ENGAGING:
         return Step(sv)
@@ -534,7 +564,7 @@ def _tick(sv: Supervisor, obs: Observation, now_s: float, actions: list[Action])
     # replace() only where something changed: a tick is ~1000 Python calls on a Pi's budget and
     # each replace of this 20-field state is ~25 of them; the last one (obs) is always needed.
     if sv.armed != obs.armed or sv.flight_mode != obs.flight_mode:
-        sv = replace(sv, armed=obs.armed, flight_mode=obs.flight_mode)
+        sv = _sv_replace(sv, armed=obs.armed, flight_mode=obs.flight_mode)
 
     if not obs.connected:
         if sv.commanding:
@@ -542,7 +572,7 @@ def _tick(sv: Supervisor, obs: Observation, now_s: float, actions: list[Action])
             sv = _enter_failsafe(sv, f, obs.pos_valid, now_s, actions)
         if sv.state != State.DISCONNECTED:
             sv = _goto(sv, State.DISCONNECTED, now_s, actions, mode=None, offboard_requested=False, arm_requested=False)
-        return Step(replace(sv, obs=obs), tuple(actions))
+        return Step(_sv_replace(sv, obs=obs), tuple(actions))
     if sv.state == State.DISCONNECTED:
         sv = _goto(sv, State.STANDBY, now_s, actions)
 
@@ -556,13 +586,13 @@ def _tick(sv: Supervisor, obs: Observation, now_s: float, actions: list[Action])
         sv = _tick_engaged(sv, obs, now_s, actions, prev_armed)
     else:
         sv = _tick_idle(sv, obs, now_s, actions)
-    return Step(replace(sv, rc_mode=obs.rc_mode, obs=obs), tuple(actions))
+    return Step(_sv_replace(sv, rc_mode=obs.rc_mode, obs=obs), tuple(actions))
 
 
 def _tick_engaging(sv: Supervisor, obs: Observation, now_s: float, actions: list[Action], prev_armed: bool) -> Supervisor:
     if sv.arm_requested and obs.armed:
         actions.append(StartOffboard())
-        sv = replace(sv, arm_requested=False, offboard_requested=True, step_since_s=now_s)
+        sv = _sv_replace(sv, arm_requested=False, offboard_requested=True, step_since_s=now_s)
     f, _ = check_failsafes(sv, obs, now_s)
     if f is not None and f.reason != "tracking_error":
         return _enter_failsafe(sv, f, obs.pos_valid, now_s, actions)
@@ -600,12 +630,12 @@ def _tick_engaged(sv: Supervisor, obs: Observation, now_s: float, actions: list[
     if f is not None:
         return _enter_failsafe(sv, f, obs.pos_valid, now_s, actions)
     if tracking != sv.tracking_bad_since_s:
-        sv = replace(sv, tracking_bad_since_s=tracking)
+        sv = _sv_replace(sv, tracking_bad_since_s=tracking)
     # the switch acts when it is moved; its first reading (RC just came on) is only a baseline
     if obs.rc_mode is not None and sv.rc_mode is not None and obs.rc_mode != sv.rc_mode and obs.rc_mode != sv.mode:
         actions.append(SetMode(sv.mode, obs.rc_mode))
         actions.append(Log("mode_change", "info", {"from": sv.mode.name if sv.mode else None, "to": obs.rc_mode.name, "by": "rc_switch"}))
-        sv = replace(sv, mode=obs.rc_mode)
+        sv = _sv_replace(sv, mode=obs.rc_mode)
     return sv
 
 
@@ -619,22 +649,22 @@ def _tick_idle(sv: Supervisor, obs: Observation, now_s: float, actions: list[Act
             lf = sv.last_failsafe
             if sv.state == State.FAILSAFE and lf is not None and lf.px4_mode is None:
                 lf = replace(lf, px4_mode=obs.flight_mode, confirmed_after_s=now_s - lf.t_s)
-            sv = replace(sv, fallback_kind=None, last_failsafe=lf)
+            sv = _sv_replace(sv, fallback_kind=None, last_failsafe=lf)
         elif now_s - sv.fallback_since_s > sv.limits.fallback_confirm_s:
             if sv.fallback_kind == "hold" and obs.flight_mode not in PILOT_MODES:
                 actions.append(Log("fallback_unconfirmed", "error", {"kind": "hold", "flight_mode": obs.flight_mode, "next": "land"}))
                 actions.append(CommandFallback("land", "hold_unconfirmed"))
-                sv = replace(sv, fallback_kind="land", fallback_since_s=now_s)
+                sv = _sv_replace(sv, fallback_kind="land", fallback_since_s=now_s)
             else:
                 actions.append(Log("fallback_unconfirmed", "error", {"kind": sv.fallback_kind, "flight_mode": obs.flight_mode}))
-                sv = replace(sv, fallback_kind=None)
+                sv = _sv_replace(sv, fallback_kind=None)
     # Our stale stream flying the vehicle (PX4 re-entered OFFBOARD after offboard loss, or the
     # vehicle was switched to OFFBOARD while we are not commanding): hand it to Hold.
     if obs.flight_mode == OFFBOARD and obs.streaming and obs.armed and sv.fallback_kind is None:
         if now_s - sv.last_retake_hold_s >= sv.limits.retake_retry_s:
             actions.append(Log("offboard_without_daemon", "warning", {"state": sv.state.value, "action": "hold"}))
             actions.append(CommandFallback("hold" if obs.pos_valid else "land", "offboard_without_daemon"))
-            sv = replace(sv, last_retake_hold_s=now_s)
+            sv = _sv_replace(sv, last_retake_hold_s=now_s)
     if not obs.armed and sv.state in (State.FAILSAFE, State.RELEASED) and sv.fallback_kind is None:
         sv = _goto(sv, State.STANDBY, now_s, actions, mode=None)
     return sv

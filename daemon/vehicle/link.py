@@ -690,7 +690,7 @@ class Vehicle:
             self._rc_lost_since = math.inf
         elif self._rc_lost_since == math.inf and rc is not None:
             self._rc_lost_since = min(now, t_rc + rc_available_timeout_s)
-        return tm.Snapshot(
+        return tm.make_snapshot(
             now_mono=now,
             connected=self.connected,
             odom=odom,

@@ -7,6 +7,7 @@ it arrived (``Latest``), never a queue: a slow consumer must see the present, no
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -47,6 +48,9 @@ class Latest(Generic[T]):
 
     def clear(self) -> None:
         self._pair = (None, -math.inf)
+
+
+_NAN4 = (math.nan,) * 4
 
 
 def _f(v: Any) -> float:
@@ -114,23 +118,37 @@ def rotate_frd_to_ned(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return r @ v
 
 
+def _odometry(t_s: float, pos_ned: np.ndarray, vel_ned: np.ndarray, q_ned_frd: np.ndarray | None, reset_counter: int,
+              quality: int) -> Odometry:
+    """``Odometry(...)`` without the frozen dataclass ``__init__`` (once per sample, on MAVSDK's
+    callback thread); an ordinary, equal-comparing Odometry."""
+    od = object.__new__(Odometry)
+    od.__dict__.update(t_s=t_s, pos_ned=pos_ned, vel_ned=vel_ned, q_ned_frd=q_ned_frd, reset_counter=reset_counter, quality=quality)
+    return od
+
+
 def decode_odometry(fields: dict[str, Any]) -> Odometry:
     # Plain floats until the end: this runs for every ODOMETRY (100+ a second, on MAVSDK's
     # callback thread holding the GIL), and numpy's per-call overhead dominates on 4-vectors.
-    ql = [_f(c) for c in fields.get("q", (math.nan,) * 4)]
-    q_ok = len(ql) == 4 and all(math.isfinite(c) for c in ql)
+    get = fields.get
+    ql = [_f(c) for c in get("q", _NAN4)]
+    q_ok = False
+    if len(ql) == 4:
+        w, x, y, z = ql
+        q_ok = math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
     q = np.array(ql, dtype=float)
-    vel = np.array([_f(fields.get("vx")), _f(fields.get("vy")), _f(fields.get("vz"))])
-    if int(fields.get("child_frame_id", 0)) in _BODY_FRAMES and q_ok:
+    vel = np.array((_f(get("vx")), _f(get("vy")), _f(get("vz"))))
+    if int(get("child_frame_id", 0)) in _BODY_FRAMES and q_ok:
         vel = rotate_frd_to_ned(q, vel)
-    unit = q_ok and abs(math.sqrt(sum(c * c for c in ql)) - 1.0) < 0.1
-    return Odometry(
-        t_s=_f(fields.get("time_usec")) * 1e-6,
-        pos_ned=np.array([_f(fields.get("x")), _f(fields.get("y")), _f(fields.get("z"))]),
-        vel_ned=vel,
-        q_ned_frd=q if unit else None,
-        reset_counter=int(fields.get("reset_counter", 0) or 0),
-        quality=int(fields.get("quality", -1) if fields.get("quality") is not None else -1),
+    unit = q_ok and abs(math.sqrt(w * w + x * x + y * y + z * z) - 1.0) < 0.1
+    quality = get("quality")
+    return _odometry(
+        _f(get("time_usec")) * 1e-6,
+        np.array((_f(get("x")), _f(get("y")), _f(get("z")))),
+        vel,
+        q if unit else None,
+        int(get("reset_counter", 0) or 0),
+        int(quality) if quality is not None else -1,
     )
 
 
@@ -150,25 +168,33 @@ def unit_quaternion(q: Any) -> np.ndarray | None:
         return None
     # plain floats: once per tick, and numpy's per-call cost dominates on a 4-vector
     try:
-        c = [float(x) for x in (q.tolist() if isinstance(q, np.ndarray) else q)]
+        a, b, c, d = q.tolist() if isinstance(q, np.ndarray) else q
+        w, x, y, z = float(a), float(b), float(c), float(d)
     except (TypeError, ValueError):
+        return None  # not four numbers
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    # a non-finite component makes n non-finite, and abs(nan - 1) > 0.05 is False: test both
+    if not math.isfinite(n) or abs(n - 1.0) > 0.05:
         return None
-    if len(c) != 4 or not all(math.isfinite(x) for x in c):
-        return None
-    n = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
-    if abs(n - 1.0) > 0.05:
-        return None
-    return np.array([c[0] / n, c[1] / n, c[2] / n, c[3] / n])
+    return np.array((w / n, x / n, y / n, z / n))
+
+
+def floats(a: Any) -> list[float]:
+    """A vector as a list of Python floats: ``tolist()`` for a float64 array (arithmetic on the
+    numpy scalars that unpacking an array gives is several times slower than on floats)."""
+    if type(a) is np.ndarray and a.dtype == np.float64:
+        return a.tolist()
+    return [float(x) for x in a]
 
 
 def yaw_of(q: np.ndarray) -> float:
-    w, x, y, z = q
+    w, x, y, z = floats(q)
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def tilt_deg_of(q: np.ndarray) -> float:
     """Angle between body z and NED down, degrees."""
-    w, x, y, z = q
+    w, x, y, z = floats(q)
     c = 1 - 2 * (x * x + y * y)  # (R e_z) . e_z
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
@@ -284,3 +310,26 @@ class Snapshot:
     armable: bool = True  # MAVSDK health.is_armable (PX4's pre-arm checks pass)
     home_ok: bool = True  # MAVSDK health.is_home_position_ok
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+_SNAPSHOT_FIELDS = frozenset(Snapshot.__dataclass_fields__)
+
+
+def make_snapshot(**values: Any) -> Snapshot:
+    """``Snapshot(**values)`` without the frozen dataclass ``__init__`` (21
+    ``object.__setattr__`` calls, once per tick); missing fields take their defaults (``extra``
+    a new dict), an unknown field is an error. An ordinary, equal-comparing Snapshot."""
+    if not _SNAPSHOT_REQUIRED <= values.keys() <= _SNAPSHOT_FIELDS:
+        raise TypeError(f"Snapshot: unknown field(s) {sorted(values.keys() - _SNAPSHOT_FIELDS)}, "
+                        f"missing {sorted(_SNAPSHOT_REQUIRED - values.keys())}")
+    snap = object.__new__(Snapshot)
+    d = snap.__dict__
+    d.update(_SNAPSHOT_DEFAULTS)
+    d["extra"] = {}
+    d.update(values)
+    return snap
+
+
+_SNAPSHOT_DEFAULTS = {k: f.default for k, f in Snapshot.__dataclass_fields__.items() if f.default is not dataclasses.MISSING}
+_SNAPSHOT_REQUIRED = frozenset(k for k, f in Snapshot.__dataclass_fields__.items()
+                               if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
