@@ -166,7 +166,7 @@ async def run(args: argparse.Namespace) -> dict[str, float]:
         if prof:
             st = pstats.Stats(prof)
             out["calls_per_tick"] = st.total_calls / ticks  # type: ignore[attr-defined]
-            st.sort_stats("tottime").print_stats(25)
+            st.sort_stats("tottime").print_stats(60)
         out["load1"] = os.getloadavg()[0]
         out["crashed_or_failsafe"] = float(app.sv.state != S.State.ENGAGED)
         return out

@@ -297,25 +297,50 @@ class OutputEncoder:
         self.takeoff_states: list[str] = list(TAKEOFF_STATES)
 
     def encode(self, ts_us: int, seq: int, out: ControlOutput) -> tuple[tuple, bool]:
-        """-> (control_output row, True if takeoff_state_names grew and must be re-logged)."""
-        values: list[Any] = [ts_us, seq]
+        """-> (control_output row, True if takeoff_state_names grew and must be re-logged).
+
+        The row is written out field by field in OUTPUT_FIELDS' order (checked at import by
+        ``_check_output_order``) rather than by a loop over OUTPUT_FIELDS: this runs on every
+        tick, and the loop's per-field dispatch was most of its cost."""
+        v = out.takeoff_state
+        names = self.takeoff_states
         grew = False
-        for name, typ, n in OUTPUT_FIELDS:
-            v = getattr(out, name)
-            if name == "takeoff_state":
-                if v not in self.takeoff_states:
-                    if len(self.takeoff_states) >= 255:
-                        raise ValueError("more than 255 takeoff states")
-                    self.takeoff_states.append(str(v))
-                    grew = True
-                values.append(self.takeoff_states.index(v))
-            elif n:
-                values.extend(vec(v, n))
-            elif typ == "bool":
-                values.append(bool(v))
-            else:
-                values.append(float(v))
-        return tuple(values), grew
+        if v not in names:
+            if len(names) >= 255:
+                raise ValueError("more than 255 takeoff states")
+            names.append(str(v))
+            grew = True
+        row = (
+            ts_us, seq,
+            *vec(out.q_ned_frd, 4),
+            float(out.roll_rad), float(out.pitch_rad), float(out.yaw_rad), float(out.yaw_rate_sp_rad_s), float(out.thrust),
+            *vec(out.thrust_ned, 3), *vec(out.acc_sp_ned, 3), *vec(out.vel_sp_ned, 3), *vec(out.pos_sp_ned, 3),
+            *vec(out.term_p, 3), *vec(out.term_i, 3), *vec(out.term_d, 3),
+            float(out.hover_thrust),
+            names.index(v),
+            bool(out.saturated_xy), bool(out.saturated_z), bool(out.input_valid), bool(out.failsafe_setpoint),
+            bool(out.landed), bool(out.auto_done),
+        )
+        return row, grew
+
+
+# the order OutputEncoder.encode writes the fields in (with their types and sizes)
+_ENCODE_ORDER = (
+    ("q_ned_frd", "double", 4), ("roll_rad", "double", 0), ("pitch_rad", "double", 0), ("yaw_rad", "double", 0),
+    ("yaw_rate_sp_rad_s", "double", 0), ("thrust", "double", 0), ("thrust_ned", "double", 3), ("acc_sp_ned", "double", 3),
+    ("vel_sp_ned", "double", 3), ("pos_sp_ned", "double", 3), ("term_p", "double", 3), ("term_i", "double", 3),
+    ("term_d", "double", 3), ("hover_thrust", "double", 0), ("takeoff_state", "uint8_t", 0), ("saturated_xy", "bool", 0),
+    ("saturated_z", "bool", 0), ("input_valid", "bool", 0), ("failsafe_setpoint", "bool", 0), ("landed", "bool", 0),
+    ("auto_done", "bool", 0),
+)
+
+
+def _check_output_order() -> None:
+    if OUTPUT_FIELDS != _ENCODE_ORDER:
+        raise RuntimeError("schema.OUTPUT_FIELDS changed: update OutputEncoder.encode and _ENCODE_ORDER to match")
+
+
+_check_output_order()
 
 
 # --------------------------------------------------------------------------------------------
