@@ -111,9 +111,10 @@ def daemon_config(rate_hz: float, profile: str = "sim", extra: str = "") -> str:
 
 
 @contextlib.contextmanager
-def daemon_proc(sim: Any, config: str, record: str | None = None) -> Iterator[Any]:
+def daemon_proc(sim: Any, config: str, record: str | None = None, repo: str | None = None) -> Iterator[Any]:
     """The daemon as its own process against ``sim``: ``python -m daemon run``, or with
-    ``record`` the same daemon with a per-tick record (bench/daemonprobe.py). Killed on exit."""
+    ``record`` the same daemon with a per-tick record (bench/daemonprobe.py). ``repo``: the
+    daemon (and probe) of another checkout, e.g. main, for a before/after in one run. Killed on exit."""
     sys.path.insert(0, os.path.join(REPO, "tests", "service"))
     from harness import DaemonProc  # tests/service/harness.py: socket client, wait, kill
 
@@ -123,7 +124,8 @@ def daemon_proc(sim: Any, config: str, record: str | None = None) -> Iterator[An
         f.write(config)
     sock = os.path.join(tmp, "d.sock")
     log_path = os.path.join(tmp, "daemon.log")
-    env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=REPO)
+    code = repo or REPO
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=code)
     env.pop("NOTIFY_SOCKET", None)
     if record:
         cmd = [sys.executable, "-m", "bench.daemonprobe", "--record", record]
@@ -132,7 +134,7 @@ def daemon_proc(sim: Any, config: str, record: str | None = None) -> Iterator[An
     cmd += ["--config", cfg_path, "--connect", sim.mavlink_url, "--socket", sock]
     with open(log_path, "wb") as err:
         proc = subprocess.Popen(cmd, stdout=err, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, env=env, cwd=REPO)
+                                start_new_session=True, env=env, cwd=code)
     d = DaemonProc(proc, sock, cfg_path, log_path)
     d.tmp = tmp  # type: ignore[attr-defined]
     try:

@@ -300,8 +300,15 @@ def floor_cpu(url: str, rate: float, phase: str, seconds: float) -> dict[str, fl
     return {"cpu_pct": cpu, "load": load}
 
 
+# --baseline-repo DIR: the baseline is the daemon of that checkout (e.g. main) with the same
+# configuration as the daemon, instead of this daemon with the old loop's configuration
+BASELINE_REPO: str | None = None
+
+
 def px4_daemon_config(rate: float, baseline: bool) -> str:
     # baseline: the daemon as it was before the standby rates and the sample-triggered loop
+    if BASELINE_REPO:
+        baseline = False
     extra = "connection:\n  standby_position_hz: 0\n" if baseline else ""
     cfg = B.daemon_config(rate, profile="sitl_sih_quadx", extra=extra)
     if baseline:
@@ -310,7 +317,7 @@ def px4_daemon_config(rate: float, baseline: bool) -> str:
 
 
 def px4_standby(v: Any, rate: float, seconds: float, baseline: bool) -> dict[str, float]:
-    with B.daemon_proc(v, px4_daemon_config(rate, baseline)) as d:
+    with B.daemon_proc(v, px4_daemon_config(rate, baseline), repo=BASELINE_REPO if baseline else None) as d:
         d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 90.0)
         time.sleep(4.0)  # rates requested, LOCAL_POSITION_NED off, parameters read
         cpu, load = cpu_window(d.proc.pid, seconds)
@@ -324,7 +331,7 @@ def px4_standby(v: Any, rate: float, seconds: float, baseline: bool) -> dict[str
 def px4_flying(px4: Any, v: Any, rate: float, seconds: float, baseline: bool, airborne: bool) -> dict[str, float]:
     recpath = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"offboardd-bench-rec-{os.getpid()}-{int(rate)}-px4.json")
     out: dict[str, float] = {}
-    with B.daemon_proc(v, px4_daemon_config(rate, baseline), record=recpath) as d:
+    with B.daemon_proc(v, px4_daemon_config(rate, baseline), record=recpath, repo=BASELINE_REPO if baseline else None) as d:
         d.wait_ready(lambda s: s["connected"] and s["state"] == "standby" and s["flight_mode"] != "UNKNOWN", 90.0)
         time.sleep(2.0)
         if not airborne:
@@ -611,10 +618,20 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=1, help="runs per rate (and per configuration); figures are medians")
     ap.add_argument("--baseline", action="store_true",
                     help="also run each rate with control.phase_lock and connection.unused_streams_off false, side by side")
+    ap.add_argument("--baseline-repo", metavar="DIR",
+                    help="--vehicle px4 with --baseline: the baseline is the daemon of the checkout DIR (e.g. a clone of main) "
+                         "with the daemon's own configuration: a before/after of the code, interleaved in one run")
     ap.add_argument("--write-docs", action="store_true", help="replace the runtime section of docs/BENCHMARKS.md")
     ap.add_argument("--summarise", metavar="FILE", help="measure nothing: print the summary lines from the 'run vehicle=...' lines of this script's saved output")
     ap.add_argument("--from-output", metavar="FILE", help="measure nothing: rewrite the docs section from this script's saved output")
     args = ap.parse_args()
+    global BASELINE_REPO
+    if args.baseline_repo:
+        if args.vehicle != "px4" or not args.baseline:
+            ap.error("--baseline-repo goes with --vehicle px4 --baseline")
+        if not os.path.isfile(os.path.join(args.baseline_repo, "daemon", "__main__.py")):
+            ap.error(f"--baseline-repo {args.baseline_repo}: no daemon/ package there")
+        BASELINE_REPO = os.path.abspath(args.baseline_repo)
     if args.summarise:
         runs: dict[tuple[str, int], dict[tuple[float, str, str], dict[str, float]]] = {}
         for line in open(args.summarise):
