@@ -1,9 +1,12 @@
 """The simulated vehicle's state estimate: ground truth plus the errors PX4's EKF2 shows on SIH.
 
-By default it errs the way EKF2 did in shared/data/px4-sitl-sih (section 5 of its README):
-a slowly wandering position offset of tens of centimetres, mostly vertical; velocity error of
-0.1-0.3 m/s (the offset's own rate, a small correlated bias and white noise); heading drift of a few degrees; a small tilt error that only
-builds up in the air. Every error is a seeded Gauss-Markov process, so a seed reproduces it.
+By default it errs the way EKF2 did on SIH (shared/data/px4-sitl-sih, section 5 of its README,
+and the ground truth of bench/flight_quality.py --vehicle px4): a correlated velocity error of
+0.1-0.3 m/s, which the position integrates and the GNSS fusion pulls back within about a second
+(so the position moves less than the velocity says), plus a slow position wander of its own,
+larger vertically: tens of centimetres with a correlation time of seconds; heading drift of a few
+degrees; a small tilt error that only builds up in the air. Every error is a seeded Gauss-Markov
+process, so a seed reproduces it.
 Position and velocity become valid ``valid_after_s`` after start (PX4: about 1.7 s) unless
 ``instant``. Faults: a position jump with reset counters (an EKF reset), freeze, invalidate.
 Ground truth is never touched.
@@ -31,16 +34,31 @@ class EstimatorConfig:
     delay_s: float = 0.0
     valid_after_s: float = 1.7
     instant: bool = False
-    # The position offset is smooth (its rate is itself a Gauss-Markov process, correlation
-    # pos_offset_rate_tau_s) so that it wanders by centimetres per second, not jitters.
-    pos_offset_sigma_m: tuple[float, float, float] = (0.10, 0.10, 0.25)
-    pos_offset_tau_s: float = 60.0
-    pos_offset_rate_tau_s: float = 5.0
+    # Two parts of the position error, both fitted to EKF2 on SIH against SIH's ground truth:
+    # (1) EKF2's velocity error, integrated into its position and pulled back by the GNSS
+    #     position fusion with time constant vel_error_pos_tau_s: in shared/data/px4-sitl-sih
+    #     (hold_brake brake_hold, attitude_steps hover and steps, offboard_loss, takeoff_land hold)
+    #     the position error is that low-passed integral with r^2 0.8-0.99, the time constant
+    #     0.5-1.5 s horizontally (median 0.75, 1.0-1.5 over the 25 s hold) and 0.5-3 s vertically
+    #     (median 2). This is what makes a controller flying the estimate hold its setpoint off
+    #     *in the estimate* (its velocity reads the error its position only partly follows) and
+    #     further off in the truth, on the same side.
+    # (2) a slow wander of its own (GNSS / baro height drift), smooth: its rate is a Gauss-Markov
+    #     process with correlation pos_offset_rate_tau_s and enters the velocity too (consistent).
+    # Together, against bench/flight_quality.py --vehicle px4 raw runs (145 s, 2026-12-18):
+    # std per axis N/E 0.11-0.22 m, D 0.33-0.40 m; autocorrelation to 1/e 3.3-5.3 s (N/E),
+    # 6-8.5 s (D). (SIH's GPS noise is white, 0.2 m horizontally / 0.5 m vertically at 8 Hz.)
+    pos_offset_sigma_m: tuple[float, float, float] = (0.05, 0.05, 0.35)
+    pos_offset_tau_s: tuple[float, float, float] = (5.0, 5.0, 8.0)
+    pos_offset_rate_tau_s: float = 1.5
     pos_noise_m: float = 0.01
-    # Velocity error = the rate of the position offset (consistent, as an EKF fusing GNSS
-    # position and velocity) + a correlated bias + white noise: RMS ~0.12 m/s horizontally.
-    vel_error_sigma_m_s: tuple[float, float, float] = (0.03, 0.03, 0.03)
-    vel_error_tau_s: float = 1.0
+    # Velocity error = the wander's rate + a correlated error + white noise. EKF2 on SIH, averaged
+    # over 0.5 s: 0.13-0.30 m/s horizontally (median 0.21), 0.05-0.19 vertically; autocorrelation
+    # to 1/e after 2.0-3.9 s in the 25 s hold of hold_brake (0.5-2 s in the 5-10 s phases, which
+    # cut it short); its position moves against its own velocity by 0.11-0.33 m/s (1 s windows).
+    vel_error_sigma_m_s: tuple[float, float, float] = (0.20, 0.20, 0.12)
+    vel_error_tau_s: float = 3.0
+    vel_error_pos_tau_s: tuple[float, float, float] = (1.0, 1.0, 2.0)
     vel_noise_m_s: float = 0.08
     # EKF2 on SIH over-read vertical speed while the vehicle moved vertically: descending
     # 0.75 vs 0.61 m/s true (takeoff_land.csv, land), 0.69 vs 0.61 (offboard_loss.csv,
@@ -64,7 +82,7 @@ class EstimatorConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"EstimatorConfig.{name} must be >= 0, got {v!r}")
-        for name in ("pos_offset_tau_s", "pos_offset_rate_tau_s", "vel_error_tau_s", "heading_drift_tau_s", "tilt_error_tau_s"):
+        for name in ("pos_offset_rate_tau_s", "vel_error_tau_s", "heading_drift_tau_s", "tilt_error_tau_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"EstimatorConfig.{name} must be > 0, got {v!r}")
@@ -74,6 +92,10 @@ class EstimatorConfig:
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(x) and x >= 0.0 for x in v):
                 raise ValueError(f"EstimatorConfig.{name} must be 3 numbers >= 0, got {v!r}")
+        for name in ("pos_offset_tau_s", "vel_error_pos_tau_s"):
+            v = getattr(self, name)
+            if len(v) != 3 or not all(math.isfinite(x) and x > 0.0 for x in v):
+                raise ValueError(f"EstimatorConfig.{name} must be 3 numbers > 0 (N, E, D), got {v!r}")
 
     @staticmethod
     def perfect(**overrides: object) -> "EstimatorConfig":
@@ -140,9 +162,11 @@ class Estimator:
         self.pos_off = [0.0, 0.0, 0.0]
         self.pos_off_rate = [0.0, 0.0, 0.0]
         # Rate std giving the configured stationary offset std: var(x) = s_r^2 tx^2 tr / (tx + tr).
-        tx, tr = config.pos_offset_tau_s, config.pos_offset_rate_tau_s
-        self._rate_sigma = tuple(s / math.sqrt(tx * tx * tr / (tx + tr)) for s in config.pos_offset_sigma_m)
+        tr = config.pos_offset_rate_tau_s
+        self._rate_sigma = tuple(s / math.sqrt(tx * tx * tr / (tx + tr))
+                                 for s, tx in zip(config.pos_offset_sigma_m, config.pos_offset_tau_s))
         self.vel_err = [0.0, 0.0, 0.0]
+        self.pos_from_vel_err = [0.0, 0.0, 0.0]  # the velocity error integrated into the position
         self.jump = [0.0, 0.0, 0.0]  # accumulated injected jumps
         self.heading_err = 0.0
         self.tilt_err = [0.0, 0.0]
@@ -167,10 +191,12 @@ class Estimator:
         g = self.rng.gauss
         po, ve = self.pos_off, self.vel_err
         pr = self.pos_off_rate
+        pv = self.pos_from_vel_err
         for i in range(3):
             pr[i] = _ou(pr[i], self._rate_sigma[i], dt, cfg.pos_offset_rate_tau_s, g)
-            po[i] += (pr[i] - po[i] / cfg.pos_offset_tau_s) * dt
+            po[i] += (pr[i] - po[i] / cfg.pos_offset_tau_s[i]) * dt
             ve[i] = _ou(ve[i], cfg.vel_error_sigma_m_s[i], dt, cfg.vel_error_tau_s, g)
+            pv[i] += (ve[i] - pv[i] / cfg.vel_error_pos_tau_s[i]) * dt
         self.heading_err = _ou(self.heading_err, cfg.heading_drift_sigma_deg * _DEG, dt, cfg.heading_drift_tau_s, g)
         te = self.tilt_err
         if in_air:
@@ -183,7 +209,7 @@ class Estimator:
         self.q_err = quat_from_euler(te[0], te[1], self.heading_err)
         pn, vn = cfg.pos_noise_m, cfg.vel_noise_m_s
         j = self.jump
-        est_pos = tuple(pos[i] + po[i] + j[i] + (g(0.0, pn) if pn > 0.0 else 0.0) for i in range(3))
+        est_pos = tuple(pos[i] + po[i] + pv[i] + j[i] + (g(0.0, pn) if pn > 0.0 else 0.0) for i in range(3))
         est_vel = (
             vel[0] + pr[0] + ve[0] + (g(0.0, vn) if vn > 0.0 else 0.0),
             vel[1] + pr[1] + ve[1] + (g(0.0, vn) if vn > 0.0 else 0.0),
