@@ -22,6 +22,8 @@ from dataclasses import dataclass, replace
 from daemon.sim.onboard import qmul, quat_from_euler, yaw_from_quat
 
 _DEG = math.pi / 180.0
+_GROUND_RELAX_H_S = 2.0  # how fast the velocity error fades on the ground (horizontal, vertical)
+_GROUND_RELAX_V_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -51,15 +53,21 @@ class EstimatorConfig:
     pos_offset_sigma_m: tuple[float, float, float] = (0.05, 0.05, 0.35)
     pos_offset_tau_s: tuple[float, float, float] = (5.0, 5.0, 8.0)
     pos_offset_rate_tau_s: float = 1.5
-    pos_noise_m: float = 0.01
-    # Velocity error = the wander's rate + a correlated error + white noise. EKF2 on SIH, averaged
+    # EKF2's output is smooth sample to sample: on SIH its position less a 5-sample running mean
+    # (30 Hz ODOMETRY) is 0.7-1.6 mm rms, its velocity 4-13 mm/s (the four traces' hovers).
+    pos_noise_m: float = 0.001
+    # Velocity error = the wander's rate + a correlated error + white noise. The correlated error
+    # is smooth too (its rate, an acceleration error such as the tilt estimate's g * tilt, is a
+    # Gauss-Markov process with correlation vel_error_rate_tau_s): EKF2's velocity on SIH is the
+    # IMU integrated, 4-13 mm/s from sample to sample at 30 Hz, not 0.1 m/s of jitter. EKF2 on SIH, averaged
     # over 0.5 s: 0.13-0.30 m/s horizontally (median 0.21), 0.05-0.19 vertically; autocorrelation
     # to 1/e after 2.0-3.9 s in the 25 s hold of hold_brake (0.5-2 s in the 5-10 s phases, which
     # cut it short); its position moves against its own velocity by 0.11-0.33 m/s (1 s windows).
     vel_error_sigma_m_s: tuple[float, float, float] = (0.20, 0.20, 0.12)
     vel_error_tau_s: float = 3.0
+    vel_error_rate_tau_s: float = 0.5
     vel_error_pos_tau_s: tuple[float, float, float] = (1.0, 1.0, 2.0)
-    vel_noise_m_s: float = 0.08
+    vel_noise_m_s: float = 0.005
     # EKF2 on SIH over-read vertical speed while the vehicle moved vertically: descending
     # 0.75 vs 0.61 m/s true (takeoff_land.csv, land), 0.69 vs 0.61 (offboard_loss.csv,
     # descend), climbing 1.26 vs 1.18 peak; its position did not (the altitude change matched).
@@ -82,7 +90,7 @@ class EstimatorConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"EstimatorConfig.{name} must be >= 0, got {v!r}")
-        for name in ("pos_offset_rate_tau_s", "vel_error_tau_s", "heading_drift_tau_s", "tilt_error_tau_s"):
+        for name in ("pos_offset_rate_tau_s", "vel_error_tau_s", "vel_error_rate_tau_s", "heading_drift_tau_s", "tilt_error_tau_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"EstimatorConfig.{name} must be > 0, got {v!r}")
@@ -166,6 +174,9 @@ class Estimator:
         self._rate_sigma = tuple(s / math.sqrt(tx * tx * tr / (tx + tr))
                                  for s, tx in zip(config.pos_offset_sigma_m, config.pos_offset_tau_s))
         self.vel_err = [0.0, 0.0, 0.0]
+        self.vel_err_rate = [0.0, 0.0, 0.0]
+        tv, tvr = config.vel_error_tau_s, config.vel_error_rate_tau_s
+        self._vel_rate_sigma = tuple(s / math.sqrt(tv * tv * tvr / (tv + tvr)) for s in config.vel_error_sigma_m_s)
         self.pos_from_vel_err = [0.0, 0.0, 0.0]  # the velocity error integrated into the position
         self.jump = [0.0, 0.0, 0.0]  # accumulated injected jumps
         self.heading_err = 0.0
@@ -192,10 +203,20 @@ class Estimator:
         po, ve = self.pos_off, self.vel_err
         pr = self.pos_off_rate
         pv = self.pos_from_vel_err
+        vr = self.vel_err_rate
         for i in range(3):
             pr[i] = _ou(pr[i], self._rate_sigma[i], dt, cfg.pos_offset_rate_tau_s, g)
             po[i] += (pr[i] - po[i] / cfg.pos_offset_tau_s[i]) * dt
-            ve[i] = _ou(ve[i], cfg.vel_error_sigma_m_s[i], dt, cfg.vel_error_tau_s, g)
+            if in_air:
+                vr[i] = _ou(vr[i], self._vel_rate_sigma[i], dt, cfg.vel_error_rate_tau_s, g)
+                ve[i] += (vr[i] - ve[i] / cfg.vel_error_tau_s) * dt
+            else:
+                # On the ground EKF2's velocity agrees with the truth (SIH traces before take-off:
+                # 0.02-0.09 m/s rms; vertically 0.03 within 2 s of touchdown, the range finder and
+                # the ground fixing its height): the error relaxes, vertically faster.
+                k = dt / (_GROUND_RELAX_V_S if i == 2 else _GROUND_RELAX_H_S)
+                vr[i] -= vr[i] * k
+                ve[i] -= ve[i] * k
             pv[i] += (ve[i] - pv[i] / cfg.vel_error_pos_tau_s[i]) * dt
         self.heading_err = _ou(self.heading_err, cfg.heading_drift_sigma_deg * _DEG, dt, cfg.heading_drift_tau_s, g)
         te = self.tilt_err
