@@ -92,6 +92,17 @@ def test_default_velocity_error_is_a_few_tenths(default_hover):
     assert max(ev) < 1.2  # PX4: up to 0.85 m/s
 
 
+def test_default_estimate_is_smooth_sample_to_sample(default_hover):
+    """EKF2's output on SIH at 30 Hz (ODOMETRY), less a 5-sample running mean: position 0.7-1.6 mm
+    rms, velocity 4-13 mm/s (the four traces' hovers): the IMU integrated, not white noise."""
+    rows = default_hover[::4]  # the estimate at 125 Hz -> every 32 ms, as ODOMETRY
+    for i in range(3):
+        for get, bound in ((lambda e: e.pos_ned[i], 0.004), (lambda e: e.vel_ned[i], 0.03)):
+            x = [get(e) for _, _, e in rows]
+            hf = [x[k] - statistics.fmean(x[k - 2:k + 3]) for k in range(2, len(x) - 2)]
+            assert math.sqrt(sum(v * v for v in hf) / len(hf)) < bound
+
+
 def test_position_error_is_the_velocity_error_integrated_and_pulled_back(default_hover):
     """EKF2's position error on SIH is its velocity error integrated and pulled back by the GNSS
     fusion within about a second (least squares over the traces' phases: r^2 0.8-0.99 horizontally
