@@ -33,6 +33,13 @@ FIGS = [("hover_h_rms_m", "hover horizontal RMS (m)"), ("hover_v_rms_m_est", "ho
         ("eight_h_rms_m", "eight horizontal RMS (m)"), ("eight_h_rms_m_est", "eight horizontal RMS vs estimate (m)"),
         ("payload_dip_m", "payload altitude dip (m)"), ("payload_hte_err_rel", "payload hover-thrust error after 5 s (rel.)"),
         ("failsafe_max_dev_m", "failsafe max deviation (m)")]
+# The estimate's own error (truth - estimate about the take-off point; "_wander": less its mean over the
+# segment) and the hover error against the estimate: what the simulator's estimator is fitted to.
+EST_FIGS = [("hover_ekf_h_rms_m", "hover: estimator's horizontal error RMS (m)"),
+            ("hover_ekf_h_wander_m", "hover: estimator's horizontal wander RMS (m)"),
+            ("circle_ekf_h_rms_m", "circle: estimator's horizontal error RMS (m)"),
+            ("eight_ekf_h_rms_m", "eight: estimator's horizontal error RMS (m)"),
+            ("hover_h_rms_m_est", "hover horizontal RMS vs estimate (m)")]
 
 
 def load(pattern: str) -> dict[str, dict[str, list[float]]]:
@@ -75,8 +82,17 @@ def section(sim: dict, px4: dict, cmd: str) -> tuple[str, dict[str, float]]:
         out[key + "_ratio_resid"] = resid(rs, rp)
         lines.append(f"| {label} | {B.fmt(so)} | {B.fmt(po)} | {pct(resid(so, po))} | {B.fmt(sp)} | {B.fmt(pp)} | {pct(resid(sp, pp))} "
                      f"| {B.fmt(rs, 2)} | {B.fmt(rp, 2)} | {pct(resid(rs, rp))} |")
-    within = [k for k, v in out.items() if math.isfinite(v) and abs(v) <= 0.15]
-    lines += ["", f"Ratios predicted within 15 %: {len(within)} of {sum(1 for v in out.values() if math.isfinite(v))}.", ""]
+    ratios = {k: v for k, v in out.items() if k.endswith("_ratio_resid") and math.isfinite(v)}
+    within = [k for k, v in ratios.items() if abs(v) <= 0.15]
+    lines += ["", f"Ratios predicted within 15 %: {len(within)} of {len(ratios)}.", "",
+              "The estimate (daemon/sim/estimator.py against EKF2 on SIH), per controller, medians:", "",
+              "| figure | sim offboardd | PX4 offboardd | residual | sim px4 | PX4 px4 | residual |", "|---|---|---|---|---|---|---|"]
+    for key, label in EST_FIGS:
+        so, po = med(sim["offboardd"].get(key, [])), med(px4["offboardd"].get(key, []))
+        sp, pp = med(sim["px4"].get(key, [])), med(px4["px4"].get(key, []))
+        out[key + "_resid_offboardd"], out[key + "_resid_px4"] = resid(so, po), resid(sp, pp)
+        lines.append(f"| {label} | {B.fmt(so)} | {B.fmt(po)} | {pct(resid(so, po))} | {B.fmt(sp)} | {B.fmt(pp)} | {pct(resid(sp, pp))} |")
+    lines.append("")
     return "\n".join(lines), out
 
 
