@@ -518,6 +518,37 @@ def plot_scenarios(flights: dict[str, Flight], scen: dict[str, str], prefix: str
     return paths
 
 
+# ------------------------------------------------------------------ report (sim)
+ROWS = [("hover_rms_m", "hover RMS (m)"), ("hover_max_m", "hover max (m)"),
+        ("step_h_rise_s", "5 m step rise (s)"), ("step_h_overshoot_pct", "5 m step overshoot (%)"), ("step_h_settle_s", "5 m step 2 % settling (s)"),
+        ("step_v_rise_s", "3 m climb rise (s)"), ("step_v_overshoot_pct", "3 m climb overshoot (%)"), ("step_v_settle_s", "3 m climb 2 % settling (s)"),
+        ("circle_rms_m", "circle RMS (m)"), ("circle_max_m", "circle max (m)"), ("eight_rms_m", "eight RMS (m)"), ("eight_max_m", "eight max (m)"),
+        ("wind_rms_m", "wind RMS (m)"), ("wind_max_m", "wind max (m)"),
+        ("payload_dip_m", "payload altitude dip (m)"), ("payload_recovery_s", "payload recovery (s)"),
+        ("failsafe_max_dev_m", "failsafe max deviation (m)"), ("failsafe_end_dev_m", "failsafe final offset (m)")]
+TRACKING = ("hover_rms_m", "circle_rms_m", "eight_rms_m", "wind_rms_m")
+ERRORS = TRACKING + ("hover_max_m", "circle_max_m", "eight_max_m", "wind_max_m", "payload_dip_m", "failsafe_max_dev_m")
+WHY = {
+    "hover": "In a still hover both controllers sit on the estimate (compare the estimate columns); the truth figure "
+             "is the estimator's own wander, which differs between the two vehicles (same seed, different timing), so "
+             "it only averages out over seeds.",
+    "circle": "Both get the same position, velocity and acceleration (the centripetal v^2/r = 1.33 m/s^2) fed "
+              "forward; what the vehicle's own controller still lags by is the rotor drag (a velocity-proportional "
+              "force it does not model), which the law's drag term (OFB_DRAG_XY) feeds forward.",
+    "eight": "As for the circle, with larger and changing accelerations on the turns.",
+    "wind": "Both hold against the wind with their velocity integrators; the window starts a fixed time after the "
+            "wind comes on, so the figure is mostly how fast the integrator winds up.",
+    "payload_dip": "The law's hover-thrust estimate and vertical integrator take up the extra weight more slowly than "
+                   "the vehicle's own (see the hover-thrust estimate error 5 s after the change).",
+    "failsafe_max_dev": "Not the same event for both: for offboardd the vehicle stops sending position, the daemon "
+                        "detects it (position_stale, 0.3 s) and hands over to Hold, where PX4's position controller "
+                        "starts cold (no integrator state); for px4 the setpoint stream stops and PX4, already "
+                        "flying its own warm controller, switches to Hold after COM_OF_LOSS_T. The extra deviation "
+                        "comes from that hand-over (0.3 s flown on the last position, then PX4's Hold starting cold), "
+                        "not from tracking.",
+}
+
+
 def mean(v: list[float]) -> float:
     v = [x for x in v if math.isfinite(x)]
     return sum(v) / len(v) if v else math.nan
