@@ -14,8 +14,8 @@ payload via SIH_MASS; failsafe = the commanding program stops (daemon: follow TT
 COM_OF_LOSS_T -> Hold). Sections flight_quality_px4 in docs/BENCHMARKS.md, docs/bench/px4_*.png.
 
 For each model (daemon profile: sihsim_quadx -> sim, x500 -> sim_x500) and seed, two fresh
-simulated vehicles (bench/simtap.py: ``offboardd sim`` plus a payload hook) fly the same
-programme, one after the other:
+simulated vehicles (bench/simtap.py: ``offboardd sim --estimator ekf2`` plus a payload hook, the
+estimate erring as EKF2 on real PX4 SITL does) fly the same programme, one after the other:
 
 - offboardd: ``offboardd run`` as its own process (attitude + thrust offboard); the trajectory is
   streamed at 50 Hz as ``follow`` commands (target position + velocity + acceleration, no offset) over its
@@ -61,6 +61,7 @@ SIM_PARAMS = {"COM_OBL_RC_ACT": 5}
 TAKEOFF_ALT_M = 2.5
 SEND_HZ = 50.0
 DAEMON_EXTRA = "failsafe:\n  tracking_error_max_m: 50.0\n"  # a 5 m step is a step, not a fault
+SIM_ESTIMATOR = ("--estimator", "ekf2")  # offboardd sim: EKF2's errors as fitted to real PX4 SITL
 TOLERANT = False  # --tolerant: the widened watchdogs of --vehicle px4 for the sim too (comparable)
 Vec = tuple[float, float, float]
 
@@ -433,7 +434,10 @@ def metrics(fl: Flight, extra: dict[str, float]) -> dict[str, float]:
 
 # ------------------------------------------------------------------ one vehicle
 def fly_one(controller: str, model: str, seed: int, quick: bool, rate_hz: float) -> tuple[Flight, dict[str, float]]:
-    with start_simtap(model=model, seed=seed, params=dict(SIM_PARAMS, COM_OF_LOSS_T=2.0) if TOLERANT else SIM_PARAMS) as sim:
+    # The simulator's estimate errs as EKF2 on real PX4 SITL does (daemon/sim/estimator.py ekf2_sih),
+    # so that its figures predict the real-PX4 ones (docs/SIM_FIDELITY.md, flight response).
+    with start_simtap(model=model, seed=seed, params=dict(SIM_PARAMS, COM_OF_LOSS_T=2.0) if TOLERANT else SIM_PARAMS,
+                      extra_args=SIM_ESTIMATOR) as sim:
         if controller == "offboardd":
             extra_cfg = TOLERANT_EXTRA if TOLERANT else DAEMON_EXTRA
             with B.daemon_proc(sim, B.daemon_config(rate_hz, PROFILE[model], extra_cfg)) as d:

@@ -70,8 +70,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="control channel TCP port on 127.0.0.1 (default 14700+N; 0 = any free port)")
     p.add_argument("--instant", action="store_true",
                    help="skip PX4's start-up delays (heartbeat 1.2 s, position 1.7 s, armable 4.5 s)")
-    p.add_argument("--estimator", choices=("px4like", "perfect"), default="px4like",
-                   help="px4like: the estimate errs like EKF2 on SIH (default); perfect: estimate = truth")
+    p.add_argument("--estimator", choices=("px4like", "ekf2", "perfect"), default="px4like",
+                   help="px4like: the estimate errs, calmly, like EKF2 on SIH (default); ekf2: as EKF2 on real "
+                        "PX4 SITL (SIH) errs, fitted to it (docs/SIM_FIDELITY.md); perfect: estimate = truth")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a PX4 parameter at boot (repeatable), e.g. COM_OBL_RC_ACT=0")
     p.add_argument("--rc", action="store_true", help="the virtual transmitter is on from boot")
@@ -118,6 +119,8 @@ def build(args: argparse.Namespace, log: Any) -> tuple[Any, dict[str, int]]:
     # --instant: the estimate is valid from the first step too (PX4's 1.7 s otherwise)
     if args.estimator == "perfect":
         estimator = EstimatorConfig.perfect(instant=args.instant)
+    elif args.estimator == "ekf2":
+        estimator = EstimatorConfig.ekf2_sih(instant=args.instant)
     else:
         estimator = EstimatorConfig(instant=True) if args.instant else None
     quad = SimQuad(model, seed=args.seed, wind=wind, estimator=estimator)

@@ -1,12 +1,16 @@
 """The simulated vehicle's state estimate: ground truth plus the errors PX4's EKF2 shows on SIH.
 
-By default it errs the way EKF2 did on SIH (shared/data/px4-sitl-sih, section 5 of its README,
-and the ground truth of bench/flight_quality.py --vehicle px4): a correlated velocity error of
-0.1-0.3 m/s, which the position integrates and the GNSS fusion pulls back within about a second
-(so the position moves less than the velocity says), plus a slow position wander of its own,
-larger vertically: tens of centimetres with a correlation time of seconds; heading drift of a few
-degrees; a small tilt error that only builds up in the air. Every error is a seeded Gauss-Markov
-process, so a seed reproduces it.
+Two error models. The default (``EstimatorConfig()``) is the calm one the test suite is written
+against: a slowly wandering position offset of tens of centimetres, mostly vertical, velocity error
+of 0.1-0.3 m/s (the offset's own rate, a small correlated bias and white noise), heading drift of a
+few degrees, a small tilt error that only builds up in the air. ``EstimatorConfig.ekf2_sih()`` is
+EKF2 on SIH as real PX4 SITL shows it (shared/data/px4-sitl-sih and the ground truth of
+bench/flight_quality.py --vehicle px4): a smooth correlated velocity error of 0.1-0.3 m/s which the
+position integrates and the GNSS fusion pulls back within about a second (so a controller flying it
+holds its setpoint off in the estimate and further off in the truth, as on PX4), plus a slower
+position wander of its own, millimetre jitter, and a velocity error that fades on the ground
+(``offboardd sim --estimator ekf2``; bench/flight_quality.py flies it; docs/SIM_FIDELITY.md says why
+it is not the default). Every error is a seeded Gauss-Markov process, so a seed reproduces it.
 Position and velocity become valid ``valid_after_s`` after start (PX4: about 1.7 s) unless
 ``instant``. Faults: a position jump with reset counters (an EKF reset), freeze, invalidate.
 Ground truth is never touched.
@@ -36,38 +40,23 @@ class EstimatorConfig:
     delay_s: float = 0.0
     valid_after_s: float = 1.7
     instant: bool = False
-    # Two parts of the position error, both fitted to EKF2 on SIH against SIH's ground truth:
-    # (1) EKF2's velocity error, integrated into its position and pulled back by the GNSS
-    #     position fusion with time constant vel_error_pos_tau_s: in shared/data/px4-sitl-sih
-    #     (hold_brake brake_hold, attitude_steps hover and steps, offboard_loss, takeoff_land hold)
-    #     the position error is that low-passed integral with r^2 0.8-0.99, the time constant
-    #     0.5-1.5 s horizontally (median 0.75, 1.0-1.5 over the 25 s hold) and 0.5-3 s vertically
-    #     (median 2). This is what makes a controller flying the estimate hold its setpoint off
-    #     *in the estimate* (its velocity reads the error its position only partly follows) and
-    #     further off in the truth, on the same side.
-    # (2) a slow wander of its own (GNSS / baro height drift), smooth: its rate is a Gauss-Markov
-    #     process with correlation pos_offset_rate_tau_s and enters the velocity too (consistent).
-    # Together, against bench/flight_quality.py --vehicle px4 raw runs (145 s, 2026-12-18):
-    # std per axis N/E 0.11-0.22 m, D 0.33-0.40 m; autocorrelation to 1/e 3.3-5.3 s (N/E),
-    # 6-8.5 s (D). (SIH's GPS noise is white, 0.2 m horizontally / 0.5 m vertically at 8 Hz.)
-    pos_offset_sigma_m: tuple[float, float, float] = (0.05, 0.05, 0.35)
-    pos_offset_tau_s: tuple[float, float, float] = (5.0, 5.0, 8.0)
-    pos_offset_rate_tau_s: float = 1.5
-    # EKF2's output is smooth sample to sample: on SIH its position less a 5-sample running mean
-    # (30 Hz ODOMETRY) is 0.7-1.6 mm rms, its velocity 4-13 mm/s (the four traces' hovers).
-    pos_noise_m: float = 0.001
-    # Velocity error = the wander's rate + a correlated error + white noise. The correlated error
-    # is smooth too (its rate, an acceleration error such as the tilt estimate's g * tilt, is a
-    # Gauss-Markov process with correlation vel_error_rate_tau_s): EKF2's velocity on SIH is the
-    # IMU integrated, 4-13 mm/s from sample to sample at 30 Hz, not 0.1 m/s of jitter. EKF2 on SIH, averaged
-    # over 0.5 s: 0.13-0.30 m/s horizontally (median 0.21), 0.05-0.19 vertically; autocorrelation
-    # to 1/e after 2.0-3.9 s in the 25 s hold of hold_brake (0.5-2 s in the 5-10 s phases, which
-    # cut it short); its position moves against its own velocity by 0.11-0.33 m/s (1 s windows).
-    vel_error_sigma_m_s: tuple[float, float, float] = (0.20, 0.20, 0.12)
-    vel_error_tau_s: float = 3.0
-    vel_error_rate_tau_s: float = 0.5
-    vel_error_pos_tau_s: tuple[float, float, float] = (1.0, 1.0, 2.0)
-    vel_noise_m_s: float = 0.005
+    # The position offset is smooth (its rate is itself a Gauss-Markov process, correlation
+    # pos_offset_rate_tau_s) so that it wanders by centimetres per second, not jitters.
+    pos_offset_sigma_m: tuple[float, float, float] = (0.10, 0.10, 0.25)
+    pos_offset_tau_s: tuple[float, float, float] = (60.0, 60.0, 60.0)  # N, E, D
+    pos_offset_rate_tau_s: float = 5.0
+    pos_noise_m: float = 0.01
+    # Velocity error = the rate of the position offset (consistent, as an EKF fusing GNSS
+    # position and velocity) + a correlated bias + white noise: RMS ~0.12 m/s horizontally.
+    vel_error_sigma_m_s: tuple[float, float, float] = (0.03, 0.03, 0.03)
+    vel_error_tau_s: float = 1.0
+    # EKF2's structure (ekf2_sih), off by default: the correlated velocity error made smooth (its
+    # rate a Gauss-Markov acceleration error with this correlation), integrated into the position
+    # and pulled back with these time constants (N, E, D), and fading on the ground.
+    vel_error_rate_tau_s: float | None = None
+    vel_error_pos_tau_s: tuple[float, float, float] | None = None
+    vel_error_fades_on_ground: bool = False
+    vel_noise_m_s: float = 0.08
     # EKF2 on SIH over-read vertical speed while the vehicle moved vertically: descending
     # 0.75 vs 0.61 m/s true (takeoff_land.csv, land), 0.69 vs 0.61 (offboard_loss.csv,
     # descend), climbing 1.26 vs 1.18 peak; its position did not (the altitude change matched).
@@ -90,7 +79,7 @@ class EstimatorConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"EstimatorConfig.{name} must be >= 0, got {v!r}")
-        for name in ("pos_offset_rate_tau_s", "vel_error_tau_s", "vel_error_rate_tau_s", "heading_drift_tau_s", "tilt_error_tau_s"):
+        for name in ("pos_offset_rate_tau_s", "vel_error_tau_s", "heading_drift_tau_s", "tilt_error_tau_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"EstimatorConfig.{name} must be > 0, got {v!r}")
@@ -102,8 +91,45 @@ class EstimatorConfig:
                 raise ValueError(f"EstimatorConfig.{name} must be 3 numbers >= 0, got {v!r}")
         for name in ("pos_offset_tau_s", "vel_error_pos_tau_s"):
             v = getattr(self, name)
+            if v is None and name == "vel_error_pos_tau_s":
+                continue
             if len(v) != 3 or not all(math.isfinite(x) and x > 0.0 for x in v):
                 raise ValueError(f"EstimatorConfig.{name} must be 3 numbers > 0 (N, E, D), got {v!r}")
+        v = self.vel_error_rate_tau_s
+        if v is not None and not (math.isfinite(v) and v > 0.0):
+            raise ValueError(f"EstimatorConfig.vel_error_rate_tau_s must be > 0 or None, got {v!r}")
+
+    @staticmethod
+    def ekf2_sih(**overrides: object) -> "EstimatorConfig":
+        """EKF2 on SIH as real PX4 SITL shows it (keyword args override). Fitted 2026-12-18:
+        - the velocity error: EKF2's, averaged over 0.5 s, 0.13-0.30 m/s horizontally (median 0.21),
+          0.05-0.19 vertically; autocorrelation to 1/e after 2.0-3.9 s in the 25 s hold of hold_brake
+          (0.5-2 s in the 5-10 s phases, which cut it short); smooth sample to sample (EKF2 at 30 Hz:
+          4-13 mm/s, the IMU integrated; position 0.7-1.6 mm);
+        - EKF2's position error is that velocity error integrated and pulled back by the GNSS fusion:
+          least squares per phase of the traces r^2 0.8-0.99, time constant 0.5-1.5 s horizontally
+          (median 0.75; 1.0-1.5 over the 25 s hold) and 0.5-3 s vertically (median 2); its position
+          moves against its own velocity by 0.11-0.33 m/s over 1 s windows;
+        - with the wander of its own, against the bench's PX4 ground truth (145 s flights): std per
+          axis N/E 0.11-0.22 m, D 0.33-0.40 m; autocorrelation to 1/e 3.3-5.3 s (N/E), 6-8.5 s (D);
+        - on the ground EKF2's velocity agrees with the truth (0.02-0.09 m/s rms before take-off,
+          0.03 vertically within 2 s of touchdown).
+        A controller flying it hovers ~0.3 m rms off its setpoint in the estimate and further off in
+        the truth on the same side (PX4 SITL, both PX4's controller and ours: 0.38 m, correlation
+        +0.82..+0.94); the default's 0.03 m/s bias gives 0.03 m."""
+        base = EstimatorConfig(
+            pos_offset_sigma_m=(0.05, 0.05, 0.35),
+            pos_offset_tau_s=(5.0, 5.0, 8.0),
+            pos_offset_rate_tau_s=1.5,
+            pos_noise_m=0.001,
+            vel_error_sigma_m_s=(0.20, 0.20, 0.12),
+            vel_error_tau_s=3.0,
+            vel_error_rate_tau_s=0.5,
+            vel_error_pos_tau_s=(1.0, 1.0, 2.0),
+            vel_error_fades_on_ground=True,
+            vel_noise_m_s=0.005,
+        )
+        return replace(base, **overrides)  # type: ignore[arg-type]
 
     @staticmethod
     def perfect(**overrides: object) -> "EstimatorConfig":
@@ -176,7 +202,8 @@ class Estimator:
         self.vel_err = [0.0, 0.0, 0.0]
         self.vel_err_rate = [0.0, 0.0, 0.0]
         tv, tvr = config.vel_error_tau_s, config.vel_error_rate_tau_s
-        self._vel_rate_sigma = tuple(s / math.sqrt(tv * tv * tvr / (tv + tvr)) for s in config.vel_error_sigma_m_s)
+        self._vel_rate_sigma = (tuple(s / math.sqrt(tv * tv * tvr / (tv + tvr)) for s in config.vel_error_sigma_m_s)
+                                if tvr is not None else (0.0, 0.0, 0.0))
         self.pos_from_vel_err = [0.0, 0.0, 0.0]  # the velocity error integrated into the position
         self.jump = [0.0, 0.0, 0.0]  # accumulated injected jumps
         self.heading_err = 0.0
@@ -207,7 +234,9 @@ class Estimator:
         for i in range(3):
             pr[i] = _ou(pr[i], self._rate_sigma[i], dt, cfg.pos_offset_rate_tau_s, g)
             po[i] += (pr[i] - po[i] / cfg.pos_offset_tau_s[i]) * dt
-            if in_air:
+            if cfg.vel_error_rate_tau_s is None:
+                ve[i] = _ou(ve[i], cfg.vel_error_sigma_m_s[i], dt, cfg.vel_error_tau_s, g)
+            elif in_air or not cfg.vel_error_fades_on_ground:
                 vr[i] = _ou(vr[i], self._vel_rate_sigma[i], dt, cfg.vel_error_rate_tau_s, g)
                 ve[i] += (vr[i] - ve[i] / cfg.vel_error_tau_s) * dt
             else:
@@ -217,7 +246,8 @@ class Estimator:
                 k = dt / (_GROUND_RELAX_V_S if i == 2 else _GROUND_RELAX_H_S)
                 vr[i] -= vr[i] * k
                 ve[i] -= ve[i] * k
-            pv[i] += (ve[i] - pv[i] / cfg.vel_error_pos_tau_s[i]) * dt
+            if cfg.vel_error_pos_tau_s is not None:
+                pv[i] += (ve[i] - pv[i] / cfg.vel_error_pos_tau_s[i]) * dt
         self.heading_err = _ou(self.heading_err, cfg.heading_drift_sigma_deg * _DEG, dt, cfg.heading_drift_tau_s, g)
         te = self.tilt_err
         if in_air:

@@ -4,11 +4,9 @@ air. The vehicle flies with the default (noisy, wandering) estimate, as the daem
 
 Pure SimQuad + Commander stepped in-process (no MAVLink, no processes), in the runner's order.
 Judged by ground truth (touchdown = the body resting on the ground) and the detector's outputs.
-Timing: touchdown -> landed within PX4's own range, widened by 0.8 s (the same tolerance as
-test_px4_auto's exact-estimate comparison): takeoff_land.csv 3.36 s, offboard_loss.csv's descent
-6.58 s (there EKF2 read 0.33 m/s of descent while sitting, the land detector waited for it; the sim's
-estimate errs like EKF2's in the air and on touchdown); disarm COM_DISARM_LAND after landed (the
-commander's rule, checked to one commander tick).
+Timing: touchdown -> landed within 0.8 s of PX4's (takeoff_land.csv: 3.36 s; the same tolerance as
+test_px4_auto's exact-estimate comparison); disarm COM_DISARM_LAND after landed (the commander's
+rule, checked to one commander tick).
 """
 
 from __future__ import annotations
@@ -32,20 +30,15 @@ SEEDS = range(8)
 NAN = math.nan
 
 
-def _px4_touchdown_to_landed(trace: str, phase: str) -> float:
-    gt = [(float(r["t_rel_s"]), -float(r["d_m"])) for r in P.rows(trace, "gt", phase)]
+def _px4_touchdown_to_landed() -> float:
+    gt = [(float(r["t_rel_s"]), -float(r["d_m"])) for r in P.rows("takeoff_land.csv", "gt", "land")]
     td = next(t for t, h in gt if t > 0.1 and h < 0.02)
-    landed = next(float(r["t_rel_s"]) for r in P.rows(trace, "land_detected", phase)
+    landed = next(float(r["t_rel_s"]) for r in P.rows("takeoff_land.csv", "land_detected", "land")
                   if r["text"].startswith("landed=1"))
     return landed - td
 
 
-PX4_TD_TO_LANDED_S = (_px4_touchdown_to_landed("takeoff_land.csv", "land"),
-                      _px4_touchdown_to_landed("offboard_loss.csv", "obl0_loss"))
-
-
-def _like_px4_td_to_landed(t: float) -> bool:
-    return min(PX4_TD_TO_LANDED_S) - 0.8 <= t <= max(PX4_TD_TO_LANDED_S) + 0.8
+PX4_TD_TO_LANDED_S = _px4_touchdown_to_landed()
 
 
 class Flight:
@@ -132,7 +125,7 @@ def test_land_ends_landed_and_disarmed(seed: int) -> None:
     assert f.c.land(t_cmd) == ACCEPTED
     f.run_until_disarmed(40.0)
     r = _check_ending(f, t_cmd)
-    assert _like_px4_td_to_landed(r["td_to_landed"]), (r, PX4_TD_TO_LANDED_S)
+    assert abs(r["td_to_landed"] - PX4_TD_TO_LANDED_S) <= 0.8, (r, PX4_TD_TO_LANDED_S)
     assert f.c.nav == Nav.AUTO_LOITER  # PX4: "Disarmed by landing", back to Hold
 
 
@@ -150,7 +143,7 @@ def test_rtl_ends_landed_and_disarmed(seed: int) -> None:
     assert f.c.rtl(t_cmd) == ACCEPTED
     f.run_until_disarmed(60.0)
     r = _check_ending(f, t_cmd)
-    assert _like_px4_td_to_landed(r["td_to_landed"]), (r, PX4_TD_TO_LANDED_S)
+    assert abs(r["td_to_landed"] - PX4_TD_TO_LANDED_S) <= 0.8, (r, PX4_TD_TO_LANDED_S)
     tr = f.q.truth
     home = f.c.home_ned
     assert math.hypot(tr.pos_ned[0] - home[0], tr.pos_ned[1] - home[1]) < 1.5  # it came home

@@ -141,19 +141,12 @@ def test_hover_thrust_is_where_the_vertical_motion_turns(thrust, direction):
 
 
 def test_attitude_offboard_hover_at_model_hover_thrust_stays_within_0p3m():
-    """The issue's hover check, here on the pure vehicle with the DEFAULT noisy estimate: the
-    height stays within 0.3 m at the model's hover thrust. Horizontally nothing holds it: PX4
-    levels its estimate, which is off the truth, and the vehicle drifts (attitude_steps.csv
-    hover: 0.86 m in the first 5 s, 1.31 m in 10 s); it enters with the truth moving at the
-    estimate's velocity error too (sim seeds 0-11: 0.16-0.55 m in 5 s)."""
+    """The issue's hover check, here on the pure vehicle with the DEFAULT noisy estimate."""
     q = F.airborne(seed=7, estimator=EstimatorConfig())
     p0 = q.truth.pos_ned
     q.fly_attitude(F.level(q), q.model.hover_command)
-    worst_h = worst_v = 0.0
+    worst = 0.0
     for _ in range(int(5.0 / q.dt_s)):
         q.step()
-        p = q.truth.pos_ned
-        worst_h = max(worst_h, math.hypot(p[0] - p0[0], p[1] - p0[1]))
-        worst_v = max(worst_v, abs(p[2] - p0[2]))
-    assert worst_v < 0.3, worst_v
-    assert worst_h < 1.0, worst_h
+        worst = max(worst, math.dist(q.truth.pos_ned, p0))
+    assert worst < 0.3, worst

@@ -188,11 +188,7 @@ def _brake(rows) -> dict[str, float]:
 
 @pytest.fixture(scope="module")
 def brake_run() -> dict:
-    # The braking is the navigator's and the position controller's: judged with an exact estimate.
-    # With EKF2's errors (the default estimator) the truth carries the estimate's velocity error
-    # (PX4 at the stop: GT 2.91 vs EKF2 2.72 m/s) and then its Hold wander of 0.1-0.3 m/s, which on
-    # some seeds (11, default estimator) keeps vN above 0 for the whole 15 s.
-    q = F.airborne(seed=13, estimator=EstimatorConfig.perfect())
+    q = F.airborne(seed=13, estimator=EstimatorConfig())
     nan = float("nan")
     for _ in range(int(20.0 / q.dt_s)):  # PX4: set_velocity_ned(3, 0, 0, yaw 0) at 50 Hz
         q.fly_position((nan, nan, nan), (3.0, 0.0, 0.0), None, 0.0)
@@ -221,8 +217,7 @@ def test_hold_brakes_from_3mps_like_px4(brake_run):
     assert abs(brake_run["v_stop"] - px4_v) < 0.1, (brake_run["v_stop"], px4_v)
     # The speed profiles agree within 0.15 m/s down to 0.5 m/s; below it PX4 overshoots and comes
     # back (-0.33 m/s at 5 s) while the sim creeps to zero, so the first v <= 0 comes later:
-    # seeds 10-17 gave 3.84-4.24 s with the estimator at 83 Hz and 3.96-4.16 s at EKF2's 125 Hz
-    # (both with the earlier, near-exact default estimate).
+    # seeds 10-17 gave 3.84-4.24 s with the estimator at 83 Hz and 3.96-4.16 s at EKF2's 125 Hz.
     assert abs(sim["t_stop"] - px4["t_stop"]) <= 0.75, (sim, px4)
     assert abs(sim["d_stop"] - px4["d_stop"]) <= 0.35, (sim, px4)
     # Like PX4 (4.21 m -> 2.3-2.8 m) it overshoots its stop point and comes back to it.

@@ -208,28 +208,14 @@ def test_battery_drains_with_time_in_the_air():
 
 # ------------------------------------------------------------------------------ modes PX4 flies
 
-def _hold_wander(q: SimQuad, seconds: float) -> tuple[float, float, float]:
-    """Worst horizontal and vertical truth distance from where Hold began, and the worst
-    distance of the estimate from the hold point (what PX4 holds), over ``seconds`` of Hold."""
-    p0, target = q.truth.pos_ned, tuple(q._target)
-    wh = wv = we = 0.0
-    for _ in range(int(seconds / q.dt_s)):
-        q.step()
-        p = q.truth.pos_ned
-        wh = max(wh, math.hypot(p[0] - p0[0], p[1] - p0[1]))
-        wv = max(wv, abs(p[2] - p0[2]))
-        we = max(we, math.dist(q.estimate.pos_ned, target))
-    return wh, wv, we
-
-
-# PX4 SITL in Hold wanders with EKF2's error (shared/data/px4-sitl-sih README 4.4: in 10 s of Hold
-# at most 0.76 m horizontally and 0.30 m up, 1.56 m and 0.87 m in the other recordings; the bounds
-# are those worst cases, vertically + 15 %). The vehicle holds its estimate: the estimate stays
-# near the hold point (sim seeds 10-21: 0.27-0.67 m).
 def test_hold_really_holds_with_the_default_estimate():
     q = F.airborne(seed=10, estimator=EstimatorConfig())
-    wh, wv, we = _hold_wander(q, 10.0)
-    assert wh < 1.6 and wv < 1.0 and we < 0.8, (wh, wv, we)
+    p0 = q.truth.pos_ned
+    worst = 0.0
+    for _ in range(int(10.0 / q.dt_s)):
+        q.step()
+        worst = max(worst, math.dist(q.truth.pos_ned, p0))
+    assert worst < 0.3, worst
 
 
 def test_offboard_position_goto_arrives():
@@ -310,8 +296,12 @@ def test_estimator_reset_is_absorbed_but_an_uncounted_jump_is_flown(mode):
 def test_x500_hovers_near_0p65_and_holds():
     assert 0.6 <= MODELS["x500"].hover_command <= 0.7
     q = F.airborne("x500", seed=15, estimator=EstimatorConfig())
-    wh, wv, we = _hold_wander(q, 8.0)  # as test_hold_really_holds_with_the_default_estimate
-    assert wh < 1.6 and wv < 1.0 and we < 0.8, (wh, wv, we)
+    p0 = q.truth.pos_ned
+    worst = 0.0
+    for _ in range(int(8.0 / q.dt_s)):
+        q.step()
+        worst = max(worst, math.dist(q.truth.pos_ned, p0))
+    assert worst < 0.3, worst
     assert 0.6 <= q.thrust_sp <= 0.7
     assert 0.6 <= q.hover_thrust <= 0.7  # PX4's hover-thrust estimator found it from 0.6
 
