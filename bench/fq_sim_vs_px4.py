@@ -69,7 +69,7 @@ def pct(x: float) -> str:
 def section(sim: dict, px4: dict, cmd: str) -> tuple[str, dict[str, float]]:
     lines = ["## Flight response (bench/fq_sim_vs_px4.py; issue 13)", "", f"Command: `{cmd}`", "", B.machine_md(), "",
              "The flight-quality programme (bench/flight_quality.py) flown by both controllers on our simulator "
-             "(sihsim_quadx, seeds 0-2, `--tolerant` so the daemon's watchdogs are the PX4 run's) and on real PX4 SITL "
+             "(sihsim_quadx, seeds 0-2, the estimate erring as EKF2 on SIH: `offboardd sim --estimator ekf2`; `--tolerant` so the daemon's watchdogs are the PX4 run's) and on real PX4 SITL "
              "(3 runs): medians; residual = sim / PX4 - 1 (goal: within +/-15 %). offboardd = our law; px4 = the vehicle's own "
              "position controller (the sim's model of mc_pos_control; PX4's real one).", "",
              "| figure | sim offboardd | PX4 offboardd | residual | sim px4 | PX4 px4 | residual | sim ratio | PX4 ratio | ratio residual |",
