@@ -14,8 +14,8 @@ payload via SIH_MASS; failsafe = the commanding program stops (daemon: follow TT
 COM_OF_LOSS_T -> Hold). Sections flight_quality_px4 in docs/BENCHMARKS.md, docs/bench/px4_*.png.
 
 For each model (daemon profile: sihsim_quadx -> sim, x500 -> sim_x500) and seed, two fresh
-simulated vehicles (bench/simtap.py: ``offboardd sim`` plus a payload hook) fly the same
-programme, one after the other:
+simulated vehicles (bench/simtap.py: ``offboardd sim --estimator ekf2`` plus a payload hook, the
+estimate erring as EKF2 on real PX4 SITL does) fly the same programme, one after the other:
 
 - offboardd: ``offboardd run`` as its own process (attitude + thrust offboard); the trajectory is
   streamed at 50 Hz as ``follow`` commands (target position + velocity + acceleration, no offset) over its
@@ -61,6 +61,7 @@ SIM_PARAMS = {"COM_OBL_RC_ACT": 5}
 TAKEOFF_ALT_M = 2.5
 SEND_HZ = 50.0
 DAEMON_EXTRA = "failsafe:\n  tracking_error_max_m: 50.0\n"  # a 5 m step is a step, not a fault
+SIM_ESTIMATOR = ("--estimator", "ekf2")  # offboardd sim: EKF2's errors as fitted to real PX4 SITL
 TOLERANT = False  # --tolerant: the widened watchdogs of --vehicle px4 for the sim too (comparable)
 Vec = tuple[float, float, float]
 
@@ -433,7 +434,10 @@ def metrics(fl: Flight, extra: dict[str, float]) -> dict[str, float]:
 
 # ------------------------------------------------------------------ one vehicle
 def fly_one(controller: str, model: str, seed: int, quick: bool, rate_hz: float) -> tuple[Flight, dict[str, float]]:
-    with start_simtap(model=model, seed=seed, params=dict(SIM_PARAMS, COM_OF_LOSS_T=2.0) if TOLERANT else SIM_PARAMS) as sim:
+    # The simulator's estimate errs as EKF2 on real PX4 SITL does (daemon/sim/estimator.py ekf2_sih),
+    # so that its figures predict the real-PX4 ones (docs/SIM_FIDELITY.md, flight response).
+    with start_simtap(model=model, seed=seed, params=dict(SIM_PARAMS, COM_OF_LOSS_T=2.0) if TOLERANT else SIM_PARAMS,
+                      extra_args=SIM_ESTIMATOR) as sim:
         if controller == "offboardd":
             extra_cfg = TOLERANT_EXTRA if TOLERANT else DAEMON_EXTRA
             with B.daemon_proc(sim, B.daemon_config(rate_hz, PROFILE[model], extra_cfg)) as d:
@@ -516,6 +520,37 @@ def plot_scenarios(flights: dict[str, Flight], scen: dict[str, str], prefix: str
         plt.close(fig)
         paths.append(path)
     return paths
+
+
+# ------------------------------------------------------------------ report (sim)
+ROWS = [("hover_rms_m", "hover RMS (m)"), ("hover_max_m", "hover max (m)"),
+        ("step_h_rise_s", "5 m step rise (s)"), ("step_h_overshoot_pct", "5 m step overshoot (%)"), ("step_h_settle_s", "5 m step 2 % settling (s)"),
+        ("step_v_rise_s", "3 m climb rise (s)"), ("step_v_overshoot_pct", "3 m climb overshoot (%)"), ("step_v_settle_s", "3 m climb 2 % settling (s)"),
+        ("circle_rms_m", "circle RMS (m)"), ("circle_max_m", "circle max (m)"), ("eight_rms_m", "eight RMS (m)"), ("eight_max_m", "eight max (m)"),
+        ("wind_rms_m", "wind RMS (m)"), ("wind_max_m", "wind max (m)"),
+        ("payload_dip_m", "payload altitude dip (m)"), ("payload_recovery_s", "payload recovery (s)"),
+        ("failsafe_max_dev_m", "failsafe max deviation (m)"), ("failsafe_end_dev_m", "failsafe final offset (m)")]
+TRACKING = ("hover_rms_m", "circle_rms_m", "eight_rms_m", "wind_rms_m")
+ERRORS = TRACKING + ("hover_max_m", "circle_max_m", "eight_max_m", "wind_max_m", "payload_dip_m", "failsafe_max_dev_m")
+WHY = {
+    "hover": "In a still hover both controllers sit on the estimate (compare the estimate columns); the truth figure "
+             "is the estimator's own wander, which differs between the two vehicles (same seed, different timing), so "
+             "it only averages out over seeds.",
+    "circle": "Both get the same position, velocity and acceleration (the centripetal v^2/r = 1.33 m/s^2) fed "
+              "forward; what the vehicle's own controller still lags by is the rotor drag (a velocity-proportional "
+              "force it does not model), which the law's drag term (OFB_DRAG_XY) feeds forward.",
+    "eight": "As for the circle, with larger and changing accelerations on the turns.",
+    "wind": "Both hold against the wind with their velocity integrators; the window starts a fixed time after the "
+            "wind comes on, so the figure is mostly how fast the integrator winds up.",
+    "payload_dip": "The law's hover-thrust estimate and vertical integrator take up the extra weight more slowly than "
+                   "the vehicle's own (see the hover-thrust estimate error 5 s after the change).",
+    "failsafe_max_dev": "Not the same event for both: for offboardd the vehicle stops sending position, the daemon "
+                        "detects it (position_stale, 0.3 s) and hands over to Hold, where PX4's position controller "
+                        "starts cold (no integrator state); for px4 the setpoint stream stops and PX4, already "
+                        "flying its own warm controller, switches to Hold after COM_OF_LOSS_T. The extra deviation "
+                        "comes from that hand-over (0.3 s flown on the last position, then PX4's Hold starting cold), "
+                        "not from tracking.",
+}
 
 
 def mean(v: list[float]) -> float:
