@@ -265,14 +265,29 @@ class Vehicle:
                 except (asyncio.CancelledError, Exception):
                     pass  # closing: the task's own end (cancelled or failed) is not our error
         sdk, self._sdk = self._sdk, None
+        # The plugins are destroyed explicitly, in order, on one thread, before the core: dropped
+        # instead, each would be released by its __del__ on whatever thread the garbage collector
+        # ran on next, MAVSDK's callback thread included (a test worker once died in a segfault
+        # in this teardown).
+        plugins = [p for p in (self._md, self._ev, self._su, self._tel, self._off, self._act, self._par) if p is not None]
         self._off = self._act = self._tel = self._par = self._md = None
         self._su = self._ev = None
         self._param_pool.stop()
         self._text_pool.stop()
         if sdk is not None:
+            def teardown() -> None:
+                for plugin in plugins:
+                    try:
+                        plugin.destroy()
+                    except Exception as e:  # noqa: BLE001 - closing: the next one still goes
+                        log.warning("mavsdk_plugin_destroy_failed", plugin=type(plugin).__name__, error=repr(e))
+                plugins.clear()
+                sdk.destroy()
+                done.set()
+
             # destroy() joins MAVSDK's threads; a daemon thread so that exit never waits on it
             done = threading.Event()
-            threading.Thread(target=lambda: (sdk.destroy(), done.set()), daemon=True, name="offboardd-mavsdk-destroy").start()
+            threading.Thread(target=teardown, daemon=True, name="offboardd-mavsdk-destroy").start()
             await asyncio.get_running_loop().run_in_executor(None, done.wait, 0.5)
 
     async def _find_autopilot(self) -> None:
