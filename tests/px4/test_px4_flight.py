@@ -69,7 +69,11 @@ def test_fly_the_whole_repertoire_then_land_and_replay(px4: Px4Sitl, daemon, tmp
             px4.truth.sleep_sim(0.2)
     assert all(s.mode == "OFFBOARD" and s.armed for s in hover)
     assert max(dist_xy(s.pos_ned, tr.pos_ned) for s in hover) < EKF_XY_SLACK_M
-    assert len(est_dz) >= 5 and max(est_dz) < 0.3, f"altitude hold in the estimate: {est_dz}"
+    # 0.5 m: EKF2's vertical velocity error moves both controllers in their own estimate; in some
+    # of its noise realizations PX4's own position controller hovers 0.23 m rms off its setpoint in
+    # its estimate, and ours 0.21-0.22 m (bench/flight_quality.py --vehicle px4, runs r0 of
+    # 2026-12-18 00:06 and 03:45). CI saw a 0.34 m peak. A lost altitude hold is metres.
+    assert len(est_dz) >= 5 and max(est_dz) < 0.5, f"altitude hold in the estimate: {est_dz}"
     assert max(abs(s.alt_m - ground - 3.0) for s in hover) < EKF_HEIGHT_SLACK_M + 0.5
 
     # goto 4 m north, 2 m east of the take-off point, 4 m up (the daemon's local NED = PX4's)
