@@ -21,19 +21,26 @@ class StickClient:
     def __init__(self, h):
         self.h = h
         self.task = None
+        self.running = False
 
     async def set(self, roll=0.0, pitch=0.0, yaw=0.0, throttle=0.5):
         await self.stop()
         await self.h.ok("sticks", roll=roll, pitch=pitch, yaw=yaw, throttle=throttle)
+        self.running = True
 
         async def again():
-            while True:
+            while self.running:
                 await asyncio.sleep(0.2)
-                await self.h.ok("sticks", roll=roll, pitch=pitch, yaw=yaw, throttle=throttle)
+                if self.running:
+                    await self.h.ok("sticks", roll=roll, pitch=pitch, yaw=yaw, throttle=throttle)
 
         self.task = asyncio.create_task(again())
 
     async def stop(self):
+        # A flag as well as cancel(): Python 3.11's asyncio.wait_for (inside h.ctl) can swallow a
+        # cancellation that lands as its inner read completes, and the loop then ran on; in CI a
+        # roll stick kept being sent for minutes and this await never returned.
+        self.running = False
         if self.task is not None:
             self.task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
